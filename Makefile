@@ -1,0 +1,38 @@
+# dea_twin: every target builds .venv by itself when it is missing.
+SHELL := /bin/bash
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+# ROS processes stay on loopback: the project's own Fast DDS profile (127.0.0.1
+# only, built-in transports off) and a domain of our own.
+export AMENT_PREFIX_PATH := $(abspath $(VENV))
+export FASTRTPS_DEFAULT_PROFILES_FILE := $(abspath config/fastdds_loopback.xml)
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= 42
+export MPLBACKEND := Agg
+
+.PHONY: demo test bench freeze clean
+
+$(STAMP): requirements.txt setup.py setup.cfg
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip==26.3
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m dea_twin.demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q test
+
+bench: $(STAMP)
+	$(PY) -m dea_twin.cli bench
+
+freeze: $(STAMP)
+	$(PY) -m pip list --format=freeze --exclude-editable
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,60 @@
+"""The ``dea-twin`` command line: one module per subcommand, each with ``add_parser`` and ``run``.
+
+Subcommand modules are imported only when chosen, so ``dea-twin solve`` never
+imports rclpy and starts fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ..model.errors import DeaTwinError
+
+# name -> (module under dea_twin.cli, one-line help)
+COMMANDS = {
+    'solve': ('solve', 'solve the reference and one commanded state of a scene'),
+    'sweep': ('sweep', "run one of the paper's parameter studies (CSV and figure)"),
+    'run': ('run', 'run the ROS 2 twin node on a scene'),
+    'record': ('record', 'record ROS 2 topics to an MCAP file'),
+    'inspect': ('inspect', 'summarise an MCAP recording (also a truncated one)'),
+    'plot': ('plot', 'plot commands, strokes and capacitance from an MCAP recording'),
+    'bench': ('bench', 'run the benchmarks and write docs/BENCHMARKS.md'),
+}
+
+
+def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, object | None]:
+    parser = argparse.ArgumentParser(prog='dea-twin', description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    chosen = next((a for a in argv if not a.startswith('-')), None)
+    module = None
+    for name, (mod_name, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == chosen:
+            module = importlib.import_module(f'{__name__}.{mod_name}')
+            module.add_parser(p)
+    return parser, module
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``dea-twin``; returns the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser, module = build_parser(argv)
+    if module is None:
+        parser.print_help(sys.stderr)
+        return 2
+    # Everything after --ros-args belongs to ROS, not to argparse.
+    ros_args: list[str] = []
+    if '--ros-args' in argv:
+        i = argv.index('--ros-args')
+        argv, ros_args = argv[:i], argv[i:]
+    args = parser.parse_args(argv)
+    args.ros_args = ros_args
+    try:
+        return int(module.run(args) or 0)
+    except DeaTwinError as e:
+        print(f'dea-twin {args.command}: error: {e}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

@@ -1,0 +1,196 @@
+"""The potential energy V(q) of MODEL.md section 3, with its analytic gradient and Hessian.
+
+V = V_RF + V_DE + V_S + V_B + V_F, in J, q in m and rad.
+
+Five kinds of two-point spring make up the elastic part, each taxel having
+
+    S_i1:  A_i -> B_i   k_S,i,   rest l_S0,i      (V_S)
+    DE_i1: B_i -> C_i   k_DE,i1, rest l_DE0,i     (V_DE)
+    DE_i2: D_i -> E_i   k_DE,i2, rest l_DE0,i     (V_DE)
+    S_i2:  E_i -> F_i   k_S,i,   rest l_S0,i      (V_S)
+    B_i:   H_i -> G_i   k_B,i,   rest d_i0        (V_B)
+
+all of the form 1/2 k (|u| - l0)^2 on a separation u. They are evaluated in one
+batch over taxels and kinds. The frame springs V_F = 1/2 k_F |F_i - H_F,i|^2 are
+assembled only when some k_F > 0, and the gravity terms (V_RF and the mass terms
+of V_DE, V_S) only when g > 0; gravity is linear in q, so it is one constant
+gradient and adds nothing to the Hessian.
+
+The Hessian is returned in LAPACK upper band storage, shape (11, n), never dense.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import (AX, AY, BANDWIDTH, BX, BY, EX, EY, FX, FY, GX, GY, N_LOCAL, TH,
+                       Geometry)
+
+N_SPRINGS = 5  # S_i1, DE_i1, DE_i2, S_i2, B_i
+
+
+def _jacobian_template() -> np.ndarray:
+    """(5, 2, 11) du/d(local) of each spring's separation u, theta column left zero."""
+    J = np.zeros((N_SPRINGS, 2, N_LOCAL))
+    pairs = [((AX, AY), (BX, BY)),    # S_i1:  u = B - A
+             ((BX, BY), (GX, GY)),    # DE_i1: u = C - B, C = G - r c(theta)
+             ((GX, GY), (EX, EY)),    # DE_i2: u = E - D, D = G + r c(theta)
+             ((EX, EY), (FX, FY)),    # S_i2:  u = F - E
+             (None, (GX, GY))]        # B_i:   u = G - H, H fixed
+    for t, (tail, head) in enumerate(pairs):
+        if tail is not None:
+            J[t, [0, 1], list(tail)] = -1.0
+        J[t, [0, 1], list(head)] = 1.0
+    return J
+
+
+_J0 = _jacobian_template()
+_EYE = np.eye(2)
+
+
+def spring_kernel(u: np.ndarray, k: np.ndarray, l0: np.ndarray, order: int = 2):
+    """Energy, force and stiffness of springs 1/2 k (|u| - l0)^2, batched over leading axes.
+
+    u: (..., 2) separations [m]; k: (...) [N/m]; l0: (...) [m].
+    Returns E (...) [J], and for order >= 1 f = dE/du (..., 2) [N], and for
+    order 2 K = d2E/du2 (..., 2, 2) [N/m] = k [(l0/l) e e^T + (1 - l0/l) I],
+    with e = u/l. The transverse part k (1 - l0/l) is the tension over the
+    length: negative for a compressed spring (its lateral instability).
+    """
+    l = np.hypot(u[..., 0], u[..., 1])
+    stretch = l - l0
+    E = 0.5 * k * stretch**2
+    if order == 0:
+        return E, None, None
+    e = u / l[..., None]
+    f = (k * stretch)[..., None] * e
+    if order == 1:
+        return E, f, None
+    ratio = l0 / l
+    K = k[..., None, None] * (ratio[..., None, None] * e[..., :, None] * e[..., None, :]
+                              + (1.0 - ratio)[..., None, None] * _EYE)
+    return E, f, K
+
+
+class Energy:
+    """V(q) of one scene at one set of DE stiffnesses (activation folded in).
+
+    geometry: the scene's :class:`Geometry`. k_de: (N, 2) effective DE stiffnesses
+    k_DE,ij [N/m] after activation (MODEL.md section 4).
+    """
+
+    def __init__(self, geometry: Geometry, k_de: np.ndarray):
+        s = geometry.scene
+        self.geometry = geometry
+        self.layout = geometry.layout
+        self.n = self.layout.size
+        N = s.n
+        k_de = np.asarray(k_de, dtype=float).reshape(N, 2)
+        self.k = np.column_stack([s.silicone_stiffness, k_de[:, 0], k_de[:, 1],
+                                  s.silicone_stiffness, s.bias_stiffness])
+        self.l0 = np.column_stack([s.silicone_length, s.de_length, s.de_length,
+                                   s.silicone_length, s.bias_free_length])
+        self.r = s.spacer_radius
+        # Frame springs of the junctions, padded with 0 for taxel N (clamped F_N).
+        self.k_frame = np.concatenate([s.frame_stiffness, [0.0]]) if np.any(
+            s.frame_stiffness > 0) else None
+        self.gravity_gradient = self._gravity_gradient()
+
+    def _gravity_gradient(self) -> np.ndarray | None:
+        """dV/dq of V_RF + the mass terms of V_DE and V_S: constant, since they are linear.
+
+        Per taxel (the y slots of its local coordinates), with C_y + D_y = 2 G_y:
+          V_RF:  m_RF g G_y
+          V_DE:  m_DE g (C_y + B_y)/2 + m_DE g (D_y + E_y)/2 = m_DE g (B_y + E_y + 2 G_y)/2
+          V_S:   m_S g (B_y + A_y)/2 + m_S g (E_y + F_y)/2
+        The clamped A_1 and F_N have y = 0 and drop out.
+        """
+        s = self.geometry.scene
+        if s.gravity == 0 or not (np.any(s.spacer_mass) or np.any(s.de_mass)
+                                  or np.any(s.silicone_mass)):
+            return None
+        g = s.gravity
+        c = np.zeros((s.n, N_LOCAL))
+        c[:, GY] = s.spacer_mass * g + s.de_mass * g
+        c[:, BY] = s.de_mass * g / 2 + s.silicone_mass * g / 2
+        c[:, EY] = s.de_mass * g / 2 + s.silicone_mass * g / 2
+        c[:, AY] = s.silicone_mass * g / 2
+        c[:, FY] = s.silicone_mass * g / 2
+        return self._scatter_gradient(c)
+
+    def _scatter_gradient(self, g_local: np.ndarray) -> np.ndarray:
+        return np.bincount(self.layout.grad_index, weights=g_local[self.layout.free],
+                           minlength=self.n)
+
+    def _separations(self, X: np.ndarray):
+        """(N, 5, 2) spring separations u, and (N, 2) c(theta) = (cos, sin)."""
+        th = X[:, TH]
+        c = np.column_stack([np.cos(th), np.sin(th)])
+        rc = self.r[:, None] * c
+        A, B, G = X[:, [AX, AY]], X[:, [BX, BY]], X[:, [GX, GY]]
+        E, F = X[:, [EX, EY]], X[:, [FX, FY]]
+        H = self.geometry.bias_anchor
+        u = np.stack([B - A, (G - rc) - B, E - (G + rc), F - E, G - H], axis=1)
+        return u, c
+
+    def evaluate(self, q: np.ndarray, order: int = 2):
+        """V(q) [J]; with order >= 1 also dV/dq (n,); with order 2 also the band (11, n).
+
+        Returns (V, g, H_band), with None for what was not asked for.
+        """
+        X = self.geometry.local(q)
+        u, c = self._separations(X)
+        E, f, K = spring_kernel(u, self.k, self.l0, order)
+        V = float(np.sum(E))
+        if self.k_frame is not None:
+            dF = X[:, [FX, FY]] - np.vstack([self.geometry.frame_anchor, [[0.0, 0.0]]])
+            V += 0.5 * float(np.sum(self.k_frame * np.sum(dF**2, axis=1)))
+        if self.gravity_gradient is not None:
+            V += float(self.gravity_gradient @ q)
+        if order == 0:
+            return V, None, None
+
+        # du/dtheta of both DE springs is r (sin, -cos); d2u/dtheta2 is r (cos, sin).
+        J = np.broadcast_to(_J0, (X.shape[0],) + _J0.shape).copy()
+        u_th = self.r[:, None] * np.column_stack([c[:, 1], -c[:, 0]])
+        J[:, 1, :, TH] = u_th
+        J[:, 2, :, TH] = u_th
+        g_loc = np.einsum('ntai,nta->ni', J, f)
+        if self.k_frame is not None:
+            g_loc[:, [FX, FY]] += self.k_frame[:, None] * dF
+        g = self._scatter_gradient(g_loc)
+        if self.gravity_gradient is not None:
+            g += self.gravity_gradient
+        if order == 1:
+            return V, g, None
+
+        Jt = np.swapaxes(J, -1, -2)
+        H_loc = np.sum(Jt @ K @ J, axis=1)                      # (N, 11, 11)
+        # Curvature of the rigid-spacer map: f . d2u/dtheta2 for both DE springs.
+        rc = self.r[:, None] * c
+        H_loc[:, TH, TH] += np.sum((f[:, 1] + f[:, 2]) * rc, axis=1)
+        if self.k_frame is not None:
+            H_loc[:, FX, FX] += self.k_frame
+            H_loc[:, FY, FY] += self.k_frame
+        band = np.bincount(self.layout.hess_index, weights=H_loc[self.layout.hess_mask],
+                           minlength=(BANDWIDTH + 1) * self.n).reshape(BANDWIDTH + 1, self.n)
+        return V, g, band
+
+    def value(self, q: np.ndarray) -> float:
+        return self.evaluate(q, 0)[0]
+
+    def gradient(self, q: np.ndarray) -> np.ndarray:
+        return self.evaluate(q, 1)[1]
+
+    def hessian_band(self, q: np.ndarray) -> np.ndarray:
+        return self.evaluate(q, 2)[2]
+
+
+def band_to_dense(band: np.ndarray) -> np.ndarray:
+    """Dense symmetric matrix from LAPACK upper band storage (for tests and small N)."""
+    u, n = band.shape[0] - 1, band.shape[1]
+    H = np.zeros((n, n))
+    for d in range(u + 1):
+        idx = np.arange(d, n)
+        H[idx - d, idx] = band[u - d, d:]
+    return H + np.triu(H, 1).T

@@ -1,0 +1,162 @@
+"""Coordinates, reference states and points of the DEA array (MODEL.md sections 1-2).
+
+Layout of the generalised coordinates q, shape (9N - 2,), SI units (m, rad).
+The paper orders q by kind ([B_x, B_y, G_x, ...], each block over the taxels).
+Here q is ordered *taxel-major*::
+
+    q = [B_1x, B_1y, G_1x, G_1y, theta_1, E_1x, E_1y, F_1x, F_1y,  B_2x, ...,  E_Ny]
+
+so that every energy term couples only neighbouring blocks and the Hessian is
+banded with half-bandwidth 10, whatever N. :func:`to_paper_order` gives the
+paper's ordering.
+
+Each taxel's energy depends on 11 *local* coordinates::
+
+    local = [A_x, A_y, B_x, B_y, G_x, G_y, theta, E_x, E_y, F_x, F_y]
+
+with A_1 = (0, 0) and F_N = (L + d, 0) clamped, and A_{i+1} = F_i shared.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import Scene
+
+BLOCK = 9          # coordinates per taxel block (the last block has 7: no F_N)
+N_LOCAL = 11       # local coordinates per taxel
+BANDWIDTH = 10     # half-bandwidth of the Hessian in the taxel-major layout
+# Local slots.
+AX, AY, BX, BY, GX, GY, TH, EX, EY, FX, FY = range(N_LOCAL)
+
+
+def n_coordinates(n_taxels: int) -> int:
+    """9N - 2: B, G, theta, E for every taxel and F for the N - 1 junctions."""
+    return BLOCK * n_taxels - 2
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Index maps between global q (n,) and the per-taxel local coordinates (N, 11).
+
+    ``gather`` indexes the extended vector [q, A_1x, A_1y, F_Nx, F_Ny]; local
+    slots with ``free`` False are the clamps.
+    """
+
+    n_taxels: int
+    gather: np.ndarray       # (N, 11) int
+    free: np.ndarray         # (N, 11) bool
+    grad_index: np.ndarray   # (M,) global index of each free local slot, in free order
+    hess_mask: np.ndarray    # (N, 11, 11) bool: local pairs that land in the upper band
+    hess_index: np.ndarray   # flat index into the (BANDWIDTH + 1, n) band of each pair
+
+    @classmethod
+    def build(cls, n_taxels: int) -> 'Layout':
+        n = n_coordinates(n_taxels)
+        base = BLOCK * np.arange(n_taxels)[:, None]
+        gather = base + np.arange(-2, N_LOCAL - 2)[None, :]
+        gather[0, [AX, AY]] = [n, n + 1]
+        gather[-1, [FX, FY]] = [n + 2, n + 3]
+        free = gather < n
+        # LAPACK upper band storage: ab[u + i - j, j] = H[i, j] for i <= j. Each
+        # unordered local pair is kept once (gi <= gj), so a symmetric local
+        # Hessian scatters without double counting.
+        gi, gj = gather[:, :, None], gather[:, None, :]
+        hess_mask = free[:, :, None] & free[:, None, :] & (gi <= gj)
+        hess_index = ((BANDWIDTH + gi - gj) * n + gj)[hess_mask]
+        return cls(n_taxels, gather, free, gather[free], hess_mask, hess_index)
+
+    @property
+    def size(self) -> int:
+        return n_coordinates(self.n_taxels)
+
+
+def to_paper_order(q: np.ndarray, n_taxels: int) -> np.ndarray:
+    """q in the paper's ordering (eq. 1): [B_x, B_y, G_x, G_y, theta, E_x, E_y, F_x, F_y]."""
+    q = np.asarray(q, dtype=float)
+    blocks = np.concatenate([q, [np.nan, np.nan]]).reshape(n_taxels, BLOCK)
+    return np.concatenate([blocks[:, j] for j in range(7)]
+                          + [blocks[:-1, 7], blocks[:-1, 8]])
+
+
+def from_paper_order(p: np.ndarray, n_taxels: int) -> np.ndarray:
+    """Inverse of :func:`to_paper_order`."""
+    p = np.asarray(p, dtype=float)
+    N = n_taxels
+    blocks = np.full((N, BLOCK), np.nan)
+    for j in range(7):
+        blocks[:, j] = p[j * N:(j + 1) * N]
+    blocks[:-1, 7] = p[7 * N:8 * N - 1]
+    blocks[:-1, 8] = p[8 * N - 1:]
+    return blocks.reshape(-1)[:n_coordinates(N)]
+
+
+@dataclass(frozen=True)
+class Points:
+    """Every named point of the array, each (N, 2) [m], and theta (N,) [rad]."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    E: np.ndarray
+    F: np.ndarray
+    G: np.ndarray
+    theta: np.ndarray
+
+
+class Geometry:
+    """The fixed geometry of a scene: clamps, flat pre-stretch (b), anchors H and H_F."""
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+        self.layout = Layout.build(scene.n)
+        self.clamp_right = np.array([scene.total_length + scene.prestretch, 0.0])
+        self.q_flat = self._flat_prestretch()
+        pts = self.points(self.q_flat)
+        # Bias anchor H_i: below G_i of state (b) at depth w (MODEL.md 2, reading).
+        self.bias_anchor = np.column_stack([pts.G[:, 0], np.full(scene.n, -scene.bias_anchor_depth)])
+        # Frame anchor H_F,i: F_i of state (b), i < N.
+        self.frame_anchor = pts.F[:-1].copy()
+
+    def _flat_prestretch(self) -> np.ndarray:
+        """State (b): the 4N segments in series carry one tension T = d / sum(1/k_j).
+
+        Segment j then has length l_0,j + T / k_j, the membrane is straight (y = 0)
+        and every spacer is level (theta = 0).
+        """
+        s = self.scene
+        T = s.prestretch / np.sum(2.0 / s.silicone_stiffness + 2.0 / s.de_stiffness)
+        l_s = s.silicone_length + T / s.silicone_stiffness
+        l_de = s.de_length + T / s.de_stiffness
+        # x of B, C, G, D, E, F per taxel, chained left to right from A_1 = 0.
+        steps = np.column_stack([l_s, l_de, s.spacer_radius, s.spacer_radius, l_de, l_s])
+        x = np.cumsum(steps.reshape(-1)).reshape(s.n, 6)
+        blocks = np.zeros((s.n, BLOCK))
+        blocks[:, 0] = x[:, 0]   # B_x
+        blocks[:, 2] = x[:, 2]   # G_x
+        blocks[:, 5] = x[:, 4]   # E_x
+        blocks[:, 7] = x[:, 5]   # F_x
+        return blocks.reshape(-1)[:self.layout.size].copy()
+
+    def local(self, q: np.ndarray) -> np.ndarray:
+        """Local coordinates (N, 11) of every taxel, clamps filled in."""
+        ext = np.concatenate([q, [0.0, 0.0], self.clamp_right])
+        return ext[self.layout.gather]
+
+    def points(self, q: np.ndarray) -> Points:
+        """The named points of MODEL.md section 1 at configuration q."""
+        X = self.local(np.asarray(q, dtype=float))
+        r = self.scene.spacer_radius[:, None]
+        G = X[:, [GX, GY]]
+        th = X[:, TH]
+        c = np.column_stack([np.cos(th), np.sin(th)])
+        return Points(A=X[:, [AX, AY]], B=X[:, [BX, BY]], C=G - r * c, D=G + r * c,
+                      E=X[:, [EX, EY]], F=X[:, [FX, FY]], G=G, theta=th)
+
+    def de_lengths(self, q: np.ndarray) -> np.ndarray:
+        """(N, 2) DE segment lengths l_DE,i1 = |C_i - B_i|, l_DE,i2 = |E_i - D_i| [m]."""
+        p = self.points(q)
+        return np.column_stack([np.hypot(*(p.C - p.B).T), np.hypot(*(p.E - p.D).T)])

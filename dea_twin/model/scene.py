@@ -1,0 +1,260 @@
+"""Scenes: the geometry and material of a DEA array, read from a ROS 2 parameters file.
+
+A scene file is the YAML of MODEL.md section 9::
+
+    dea_twin:
+      ros__parameters:
+        taxels: 3
+        de_length: 0.01        # a scalar applies to every taxel
+        spacer_radius: [0.002, 0.0025, 0.003]   # a list gives one value each
+
+Keys left out take the paper's nominal values (MODEL.md section 6). A scalar is
+broadcast to every taxel (or every junction, for ``frame_stiffness``); a list must
+have exactly N (or N - 1) entries. Invalid input raises :class:`SceneError` with a
+message that names the key, the value and the rule.
+
+The :class:`Scene` keeps the parameters as written (``scene.params``), so an
+override of ``taxels`` re-broadcasts scalar values to the new size.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from .errors import SceneError
+
+NODE_NAME = 'dea_twin'
+
+# Shapes of a key's value: one number for the scene, one per taxel, one per junction.
+GLOBAL, TAXEL, JUNCTION = 'global', 'taxel', 'junction'
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scene key: its default, shape, rule, unit and meaning."""
+
+    name: str
+    default: Any
+    shape: str
+    rule: str          # 'count', 'positive', 'nonnegative', 'finite', 'fraction'
+    unit: str
+    description: str
+    live: bool = False  # may change while the node runs (re-solves, no re-meshing)
+
+
+# The contract of MODEL.md section 9, with the paper's nominal values (section 6),
+# followed by the runtime options of the solver and the node.
+KEYS: tuple[Key, ...] = (
+    Key('taxels', 3, GLOBAL, 'count', '', 'number of taxels N'),
+    Key('prestretch', 0.01, GLOBAL, 'finite', 'm', 'horizontal pre-stretch d of the right clamp'),
+    Key('bias_anchor_depth', 0.01, GLOBAL, 'finite', 'm',
+        'depth w of the bias-spring anchors below the membrane plane'),
+    Key('spacer_radius', 0.0025, TAXEL, 'positive', 'm', 'spacer half-width r_i'),
+    Key('de_length', 0.01, TAXEL, 'positive', 'm', 'DE segment rest length l_DE0,i'),
+    Key('silicone_length', 0.01, TAXEL, 'positive', 'm', 'silicone segment rest length l_S0,i'),
+    Key('de_stiffness', 19600.0, TAXEL, 'positive', 'N/m', 'DE segment stiffness k_DE,i'),
+    Key('silicone_stiffness', 19600.0, TAXEL, 'positive', 'N/m',
+        'silicone segment stiffness k_S,i'),
+    Key('bias_stiffness', 1.0e7, TAXEL, 'positive', 'N/m', 'bias spring stiffness k_B,i', live=True),
+    Key('bias_free_length', 0.02, TAXEL, 'positive', 'm', 'bias spring free length d_i0', live=True),
+    Key('frame_stiffness', 0.0, JUNCTION, 'nonnegative', 'N/m',
+        'frame spring stiffness k_F,i at the N - 1 junctions', live=True),
+    Key('de_mass', 1.18e-5, TAXEL, 'nonnegative', 'kg', 'mass m_DE,i of one DE segment', live=True),
+    Key('silicone_mass', 2.8e-5, TAXEL, 'nonnegative', 'kg',
+        'mass m_S,i of one silicone segment', live=True),
+    Key('spacer_mass', 0.01, TAXEL, 'nonnegative', 'kg', 'spacer mass m_RF,i', live=True),
+    Key('gravity', 9.81, GLOBAL, 'nonnegative', 'm/s^2', 'gravity g; 0 drops every gravity term',
+        live=True),
+    Key('activation_drop', 0.2, GLOBAL, 'fraction', '',
+        'stiffness drop s of a fully activated DE (0 < s <= 1)', live=True),
+    Key('full_activation_voltage', 4000.0, GLOBAL, 'positive', 'V',
+        'voltage V_full that gives the full stiffness drop s', live=True),
+    Key('max_voltage', 5000.0, GLOBAL, 'positive', 'V', 'commands above this are refused', live=True),
+    Key('relative_permittivity', 2.8, GLOBAL, 'positive', '', 'relative permittivity eps_r',
+        live=True),
+    Key('de_thickness', 5.0e-5, TAXEL, 'positive', 'm', 'DE rest thickness z0', live=True),
+    # Runtime options (not physics).
+    Key('solver_tolerance', 1.0e-10, GLOBAL, 'positive', '',
+        'equilibrium tolerance: largest Newton correction, relative to the mean l_DE0', live=True),
+    Key('max_iterations', 100, GLOBAL, 'count', '', 'Newton iteration limit per solve', live=True),
+    Key('publish_rate', 10.0, GLOBAL, 'positive', 'Hz', 'heartbeat rate of the twin node', live=True),
+)
+KEY_BY_NAME: Mapping[str, Key] = MappingProxyType({k.name: k for k in KEYS})
+
+
+def _check_number(key: Key, value: Any, where: str = '') -> float:
+    """Return ``value`` as a float, or raise SceneError naming key, value and rule."""
+    label = f"scene key '{key.name}'{where}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SceneError(f'{label}: value {value!r} is not a number')
+    x = float(value)
+    if not math.isfinite(x):
+        raise SceneError(f'{label}: value {value!r} must be finite')
+    if key.rule == 'count':
+        if x != int(x) or x < 1:
+            raise SceneError(f'{label}: value {value!r} must be a whole number >= 1')
+    elif key.rule == 'positive' and not x > 0:
+        raise SceneError(f'{label}: value {value!r} must be > 0')
+    elif key.rule == 'nonnegative' and not x >= 0:
+        raise SceneError(f'{label}: value {value!r} must be >= 0')
+    elif key.rule == 'fraction' and not 0 < x <= 1:
+        raise SceneError(f'{label}: value {value!r} must be in (0, 1]')
+    return x
+
+
+def _broadcast(key: Key, value: Any, n: int) -> np.ndarray | float:
+    """Check one value against its key and broadcast it to its shape for N = n."""
+    if key.shape == GLOBAL:
+        if isinstance(value, (list, tuple)):
+            raise SceneError(f"scene key '{key.name}': value {value!r} must be a single number")
+        return _check_number(key, value)
+    size = n if key.shape == TAXEL else n - 1
+    what = 'taxels' if key.shape == TAXEL else 'junctions (N - 1)'
+    if isinstance(value, (list, tuple)):
+        if len(value) != size:
+            raise SceneError(f"scene key '{key.name}': list {list(value)!r} has {len(value)} "
+                             f'entries, but the scene has {size} {what}')
+        return np.array([_check_number(key, v, f'[{i}]') for i, v in enumerate(value)])
+    return np.full(size, _check_number(key, value))
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated DEA-array scene. Arrays are per taxel, shape (N,), or per junction, (N-1,).
+
+    SI units throughout (m, N/m, kg, V). Build one with :func:`load_scene` or
+    :meth:`Scene.from_params`; derive variants with :meth:`Scene.replace`.
+    """
+
+    n: int
+    prestretch: float
+    bias_anchor_depth: float
+    spacer_radius: np.ndarray
+    de_length: np.ndarray
+    silicone_length: np.ndarray
+    de_stiffness: np.ndarray
+    silicone_stiffness: np.ndarray
+    bias_stiffness: np.ndarray
+    bias_free_length: np.ndarray
+    frame_stiffness: np.ndarray
+    de_mass: np.ndarray
+    silicone_mass: np.ndarray
+    spacer_mass: np.ndarray
+    gravity: float
+    activation_drop: float
+    full_activation_voltage: float
+    max_voltage: float
+    relative_permittivity: float
+    de_thickness: np.ndarray
+    solver_tolerance: float
+    max_iterations: int
+    publish_rate: float
+    params: Mapping[str, Any] = field(repr=False, compare=False)
+    source: str | None = field(default=None, compare=False)
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any] | None = None, source: str | None = None,
+                    **overrides: Any) -> 'Scene':
+        """Validate ``params`` (a ``ros__parameters`` mapping) plus ``overrides``."""
+        raw = dict(params or {})
+        raw.update(overrides)
+        unknown = sorted(set(raw) - set(KEY_BY_NAME))
+        if unknown:
+            name = unknown[0]
+            close = difflib.get_close_matches(name, KEY_BY_NAME, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ''
+            raise SceneError(f"unknown scene key '{name}'{hint} "
+                             f"(known keys: {', '.join(KEY_BY_NAME)})")
+        full = {k.name: raw.get(k.name, k.default) for k in KEYS}
+        n = int(_check_number(KEY_BY_NAME['taxels'], full['taxels']))
+        values = {k.name: _broadcast(k, full[k.name], n) for k in KEYS if k.name != 'taxels'}
+        values['max_iterations'] = int(values['max_iterations'])
+        for name, v in values.items():
+            if isinstance(v, np.ndarray):
+                v.setflags(write=False)
+        return cls(n=n, params=MappingProxyType(full), source=source, **values)
+
+    def replace(self, **overrides: Any) -> 'Scene':
+        """A new scene with some keys changed, re-validated (``taxels`` re-broadcasts)."""
+        return Scene.from_params(self.params, source=self.source, **overrides)
+
+    @property
+    def total_length(self) -> float:
+        """L = sum_i (2 l_S0,i + 2 l_DE0,i + 2 r_i) [m], the undeformed length (MODEL.md 1)."""
+        return float(np.sum(2 * self.silicone_length + 2 * self.de_length + 2 * self.spacer_radius))
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1 safe loader that reads floats as ROS does: '1e4' and '1.0e7' are numbers.
+
+    PyYAML follows YAML 1.1, where an exponent needs a sign and a dot ('1.0e+7'),
+    so it would read '1.0e7' as a string; rcl_yaml_param_parser reads a double.
+    """
+
+
+_Loader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'''^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                |[-+]?\.(?:inf|Inf|INF)
+                |\.(?:nan|NaN|NAN))$''', re.X),
+    list('-+0123456789.'))
+
+
+def parse_value(text: str) -> Any:
+    """One YAML value as a scene file would read it (for ``--set key=value``)."""
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as e:
+        raise SceneError(f'value {text!r} is not valid YAML: {e}'.replace('\n', ' ')) from None
+
+
+def read_params_file(path: str | os.PathLike) -> dict[str, Any]:
+    """Read the ``ros__parameters`` of node ``dea_twin`` from a ROS 2 parameters file.
+
+    The node may be written as ``dea_twin``, ``/dea_twin`` or the wildcard ``/**``.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, encoding='utf-8') as f:
+            doc = yaml.load(f, Loader=_Loader)
+    except FileNotFoundError:
+        raise SceneError(f"scene file '{path}' not found") from None
+    except IsADirectoryError:
+        raise SceneError(f"scene file '{path}' is a directory") from None
+    except yaml.YAMLError as e:
+        raise SceneError(f"scene file '{path}' is not valid YAML: {e}".replace('\n', ' ')) from None
+    if not isinstance(doc, dict):
+        raise SceneError(f"scene file '{path}': expected a mapping with node '{NODE_NAME}', "
+                         f'got {type(doc).__name__}')
+    for node in (NODE_NAME, '/' + NODE_NAME, '/**'):
+        if node in doc:
+            break
+    else:
+        raise SceneError(f"scene file '{path}': no node '{NODE_NAME}' (top-level keys: "
+                         f"{', '.join(map(str, doc)) or 'none'})")
+    section = doc[node]
+    if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
+        raise SceneError(f"scene file '{path}': node '{node}' has no 'ros__parameters' mapping")
+    return section['ros__parameters']
+
+
+def load_scene(path: str | os.PathLike | None = None, **overrides: Any) -> Scene:
+    """Load and validate a scene file; keyword overrides apply on top of it.
+
+    ``load_scene()`` with no path gives the paper's nominal three-taxel scene.
+    Raises :class:`SceneError` on any invalid input.
+    """
+    if path is None:
+        return Scene.from_params({}, **overrides)
+    return Scene.from_params(read_params_file(path), source=os.fspath(path), **overrides)

@@ -1,0 +1,183 @@
+"""The twin: a DEA array that holds its last verified equilibrium and re-solves on command.
+
+    twin = Twin(load_scene('config/three_taxel.yaml'))   # solves the reference state (c)
+    s = twin.update(activation=[0, 1, 0])                # warm-started from the last state
+    s.ok, s.G, s.stroke, s.capacitance
+
+The reference (c) is found by a cold start from the flat pre-stretched state (b);
+every later state is followed from the one before by warm starts, as the
+hardware would move. ``twin.state`` only ever holds a verified minimum: an
+update whose solve fails or ends unstable comes back flagged (``ok`` False) and
+leaves ``twin.state`` as it was.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from .activation import activation_from_voltage, check_activation, effective_de_stiffness
+from .energy import Energy
+from .errors import CommandError, EquilibriumError
+from .geometry import Geometry, Points
+from .scene import Scene
+from .sensing import capacitance
+from .solver import SolveResult, minimize
+
+
+@dataclass(frozen=True)
+class State:
+    """One solved configuration of the array. Arrays are per taxel; SI units.
+
+    G: (N, 2) spacer centres [m], model plane (x along the array, y up).
+    theta: (N,) spacer angles [rad]. stroke: (N,) G_iy - G_iy of the reference [m].
+    capacitance: (N,) [F]. activation: (N,) the a_i solved for; voltage: (N,) [V]
+    when the command was a voltage, else None.
+    """
+
+    q: np.ndarray
+    activation: np.ndarray
+    voltage: np.ndarray | None
+    result: SolveResult = field(repr=False)
+    points: Points = field(repr=False)
+    stroke: np.ndarray
+    capacitance: np.ndarray
+
+    @property
+    def G(self) -> np.ndarray:
+        return self.points.G
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.points.theta
+
+    @property
+    def ok(self) -> bool:
+        """A verified equilibrium: converged and stable (positive-definite Hessian)."""
+        return self.result.ok
+
+    converged = property(lambda self: self.result.converged)
+    stable = property(lambda self: self.result.stable)
+    iterations = property(lambda self: self.result.iterations)
+    residual = property(lambda self: self.result.residual)
+    status = property(lambda self: self.result.status)
+    message = property(lambda self: self.result.message)
+    solve_time = property(lambda self: self.result.solve_time)
+
+
+class Twin:
+    """A DEA array with a current verified equilibrium.
+
+    scene: a validated :class:`Scene`. max_step: largest Newton step, in units of
+    the mean l_DE0. Raises :class:`EquilibriumError` when the reference state (c)
+    cannot be solved.
+    """
+
+    def __init__(self, scene: Scene, *, max_step: float = 0.25):
+        if not isinstance(scene, Scene):
+            raise TypeError(f'scene must be a dea_twin.Scene, got {type(scene).__name__}')
+        self.max_step = max_step
+        self.scene = scene
+        self.geometry = Geometry(scene)
+        self.reference = self._solve_reference(self.geometry.q_flat)
+        self.state = self.reference
+
+    # -- commands ---------------------------------------------------------------
+    def update(self, activation: Sequence[float] | None = None,
+               voltage: Sequence[float] | None = None) -> State:
+        """Solve the state for one command, warm-started from the current state.
+
+        Give exactly one of ``activation`` (N values in [0, 1]) or ``voltage``
+        (N values in [0, max_voltage] V). Raises CommandError (PullInError) on a bad
+        command, before any solve. Returns the new State; when it is not ``ok``,
+        ``self.state`` is left unchanged.
+        """
+        a, v = self.command(activation, voltage)
+        new = self.solve(a, self.state.q, voltage=v)
+        if not new.ok and self.state is not self.reference:
+            # Second try from the reference, which is also on the physical branch.
+            retry = self.solve(a, self.reference.q, voltage=v)
+            if retry.ok:
+                new = retry
+        if new.ok:
+            self.state = new
+        return new
+
+    def command(self, activation=None, voltage=None) -> tuple[np.ndarray, np.ndarray | None]:
+        """Validate a command; returns (activation (N,), voltage (N,) or None)."""
+        if (activation is None) == (voltage is None):
+            raise CommandError('give exactly one of activation= or voltage=')
+        if voltage is not None:
+            a = activation_from_voltage(voltage, self.scene)
+            v = np.asarray(voltage, dtype=float)
+            effective_de_stiffness(a, self.scene, voltage=v)
+            return a, v
+        a = check_activation(activation, self.scene)
+        effective_de_stiffness(a, self.scene)
+        return a, None
+
+    def solve(self, activation: np.ndarray, q0: np.ndarray, voltage=None) -> State:
+        """Solve for activations (N,) from q0 (n,) without changing the twin."""
+        k_de = effective_de_stiffness(np.asarray(activation, dtype=float), self.scene, voltage)
+        energy = Energy(self.geometry, k_de)
+        result = minimize(energy, q0, tol=self.scene.solver_tolerance,
+                          max_iter=self.scene.max_iterations, max_step=self.max_step)
+        return self._state(result, np.asarray(activation, dtype=float), voltage,
+                           self.reference.G[:, 1])
+
+    # -- configuration ------------------------------------------------------------
+    def reconfigure(self, **overrides: Any) -> State:
+        """Change scene keys, re-solve the reference and then the current command.
+
+        With the same number of taxels the new reference is warm-started from the
+        old one (a parameter change is followed continuously, as on hardware);
+        otherwise it is a cold start. On any error the twin is left as it was.
+        """
+        scene = self.scene.replace(**overrides)
+        old = (self.scene, self.geometry, self.reference, self.state)
+        a = self.state.activation
+        v = self.state.voltage
+        try:
+            self.scene, self.geometry = scene, Geometry(scene)
+            if scene.n == old[0].n:
+                try:
+                    self.reference = self._solve_reference(old[2].q)
+                except EquilibriumError:
+                    self.reference = self._solve_reference(self.geometry.q_flat)
+                a, v = (self.command(voltage=v) if v is not None
+                        else self.command(activation=a))
+            else:
+                self.reference = self._solve_reference(self.geometry.q_flat)
+                a, v = np.zeros(scene.n), None
+            self.state = self.reference
+            if np.any(a):
+                new = self.solve(a, self.reference.q, voltage=v)
+                if not new.ok:
+                    raise EquilibriumError(f'commanded state not solved after reconfigure: '
+                                           f'{new.message}', new.result)
+                self.state = new
+        except Exception:
+            self.scene, self.geometry, self.reference, self.state = old
+            raise
+        return self.state
+
+    # -- internals ------------------------------------------------------------------
+    def _solve_reference(self, q0: np.ndarray) -> State:
+        zero = np.zeros(self.scene.n)
+        result = minimize(Energy(self.geometry, effective_de_stiffness(zero, self.scene)), q0,
+                          tol=self.scene.solver_tolerance, max_iter=self.scene.max_iterations,
+                          max_step=self.max_step)
+        if not result.ok:
+            raise EquilibriumError(f'reference state (c) not solved: {result.message} '
+                                   f'(after {result.iterations} iterations, residual '
+                                   f'{result.residual:.3g} N)', result)
+        return self._state(result, zero, None, self.geometry.points(result.x).G[:, 1])
+
+    def _state(self, result: SolveResult, activation, voltage, reference_y) -> State:
+        """A State from a solve; strokes are measured from ``reference_y`` (N,) [m]."""
+        pts = self.geometry.points(result.x)
+        return State(q=result.x, activation=activation, voltage=voltage, result=result,
+                     points=pts, stroke=pts.G[:, 1] - reference_y,
+                     capacitance=capacitance(self.scene, self.geometry.de_lengths(result.x)))
