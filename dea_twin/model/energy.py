@@ -76,10 +76,12 @@ class Energy:
     """V(q) of one scene at one set of DE stiffnesses (activation folded in).
 
     geometry: the scene's :class:`Geometry`. k_de: (N, 2) effective DE stiffnesses
-    k_DE,ij [N/m] after activation (MODEL.md section 4).
+    k_DE,ij [N/m] after activation (MODEL.md section 4). bias_free_length: (N,)
+    d_i0 [m] to use instead of the scene's (the cold start's loading path).
     """
 
-    def __init__(self, geometry: Geometry, k_de: np.ndarray):
+    def __init__(self, geometry: Geometry, k_de: np.ndarray,
+                 bias_free_length: np.ndarray | None = None):
         s = geometry.scene
         self.geometry = geometry
         self.layout = geometry.layout
@@ -89,7 +91,9 @@ class Energy:
         self.k = np.column_stack([s.silicone_stiffness, k_de[:, 0], k_de[:, 1],
                                   s.silicone_stiffness, s.bias_stiffness])
         self.l0 = np.column_stack([s.silicone_length, s.de_length, s.de_length,
-                                   s.silicone_length, s.bias_free_length])
+                                   s.silicone_length,
+                                   s.bias_free_length if bias_free_length is None
+                                   else bias_free_length])
         self.r = s.spacer_radius
         # Frame springs of the junctions, padded with 0 for taxel N (clamped F_N).
         self.k_frame = np.concatenate([s.frame_stiffness, [0.0]]) if np.any(

@@ -115,6 +115,8 @@ class Geometry:
         self.layout = Layout.build(scene.n)
         self.clamp_right = np.array([scene.total_length + scene.prestretch, 0.0])
         self.q_flat = self._flat_prestretch()
+        # Indices of G_1x, G_1y, G_2x, ... in q.
+        self._g_index = (BLOCK * np.arange(scene.n)[:, None] + np.array([2, 3])).reshape(-1)
         pts = self.points(self.q_flat)
         # Bias anchor H_i: below G_i of state (b) at depth w (MODEL.md 2, reading).
         self.bias_anchor = np.column_stack([pts.G[:, 0], np.full(scene.n, -scene.bias_anchor_depth)])
@@ -140,6 +142,31 @@ class Geometry:
         blocks[:, 5] = x[:, 4]   # E_x
         blocks[:, 7] = x[:, 5]   # F_x
         return blocks.reshape(-1)[:self.layout.size].copy()
+
+    def step(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """q + dq, with each spacer's move about its bias anchor taken along the arc.
+
+        A stiff bias spring near its free length leaves G_i free only on a circle
+        about H_i (radius d_i0 = 2 cm at nominal values): a straight Newton step
+        along the tangent leaves that circle by h^2 / (2 d_i0) and pays k_B for it,
+        so straight steps must stay tiny and the solver crawls (worst for long
+        arrays, whose spacers swing together). Here the radial part of dG is kept
+        and the tangential part is taken as an arc. The difference from q + dq is
+        O(|dq|^2), so Newton's quadratic convergence is kept.
+        """
+        q_new = q + dq
+        gx = self._g_index
+        G = q[gx].reshape(-1, 2)
+        dG = dq[gx].reshape(-1, 2)
+        u = G - self.bias_anchor
+        rho = np.hypot(u[:, 0], u[:, 1])
+        e = u / rho[:, None]
+        radial = np.sum(e * dG, axis=1)
+        w = u + dG - radial[:, None] * e          # tangential move only
+        w_len = np.hypot(w[:, 0], w[:, 1])
+        G_new = self.bias_anchor + ((rho + radial) / w_len)[:, None] * w
+        q_new[gx] = G_new.reshape(-1)
+        return q_new
 
     def local(self, q: np.ndarray) -> np.ndarray:
         """Local coordinates (N, 11) of every taxel, clamps filled in."""

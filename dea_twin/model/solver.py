@@ -131,7 +131,7 @@ class Scaling:
         # band_scale[u + i - j, j] = s_i s_j / E_ref, zero outside the matrix.
         u = BANDWIDTH
         self.band_scale = np.zeros((u + 1, n))
-        for d in range(u + 1):
+        for d in range(min(u, n - 1) + 1):
             self.band_scale[u - d, d:] = s[:n - d] * s[d:] / self.energy
 
     def gradient(self, g: np.ndarray) -> np.ndarray:
@@ -301,7 +301,7 @@ def _line_search(energy: Energy, sc: Scaling, q, V0, g0, gz0, pz, escape):
     alpha = 1.0
     evals = 0
     for _ in range(_MAX_HALVINGS):
-        q1 = q + alpha * dq
+        q1 = energy.geometry.step(q, alpha * dq)
         V1 = energy.value(q1)
         evals += 1
         if np.isfinite(V1):

@@ -81,7 +81,7 @@ class Twin:
         self.max_step = max_step
         self.scene = scene
         self.geometry = Geometry(scene)
-        self.reference = self._solve_reference(self.geometry.q_flat)
+        self.reference = self._solve_reference(None)
         self.state = self.reference
 
     # -- commands ---------------------------------------------------------------
@@ -121,9 +121,7 @@ class Twin:
     def solve(self, activation: np.ndarray, q0: np.ndarray, voltage=None) -> State:
         """Solve for activations (N,) from q0 (n,) without changing the twin."""
         k_de = effective_de_stiffness(np.asarray(activation, dtype=float), self.scene, voltage)
-        energy = Energy(self.geometry, k_de)
-        result = minimize(energy, q0, tol=self.scene.solver_tolerance,
-                          max_iter=self.scene.max_iterations, max_step=self.max_step)
+        result = self._minimize(Energy(self.geometry, k_de), q0)
         return self._state(result, np.asarray(activation, dtype=float), voltage,
                            self.reference.G[:, 1])
 
@@ -145,11 +143,11 @@ class Twin:
                 try:
                     self.reference = self._solve_reference(old[2].q)
                 except EquilibriumError:
-                    self.reference = self._solve_reference(self.geometry.q_flat)
+                    self.reference = self._solve_reference(None)
                 a, v = (self.command(voltage=v) if v is not None
                         else self.command(activation=a))
             else:
-                self.reference = self._solve_reference(self.geometry.q_flat)
+                self.reference = self._solve_reference(None)
                 a, v = np.zeros(scene.n), None
             self.state = self.reference
             if np.any(a):
@@ -164,16 +162,51 @@ class Twin:
         return self.state
 
     # -- internals ------------------------------------------------------------------
-    def _solve_reference(self, q0: np.ndarray) -> State:
+    def _solve_reference(self, q0: np.ndarray | None) -> State:
+        """State (c): warm-started from q0, or with q0 None the cold start from (b)."""
         zero = np.zeros(self.scene.n)
-        result = minimize(Energy(self.geometry, effective_de_stiffness(zero, self.scene)), q0,
-                          tol=self.scene.solver_tolerance, max_iter=self.scene.max_iterations,
-                          max_step=self.max_step)
+        k_de = effective_de_stiffness(zero, self.scene)
+        if q0 is None:
+            result = self._cold_start(k_de)
+        else:
+            result = self._minimize(Energy(self.geometry, k_de), q0)
         if not result.ok:
             raise EquilibriumError(f'reference state (c) not solved: {result.message} '
                                    f'(after {result.iterations} iterations, residual '
                                    f'{result.residual:.3g} N)', result)
         return self._state(result, zero, None, self.geometry.points(result.x).G[:, 1])
+
+    def _cold_start(self, k_de: np.ndarray) -> SolveResult:
+        """State (c) from the flat state (b) along the assembly path (MODEL.md Fig. 2 b -> c).
+
+        In state (b) each bias spring spans |G_i - H_i| = w. Its free length is
+        raised from w to d_i0 in load steps, each solve warm-started from the last,
+        so the spacers are pushed up as the springs are put in, and the branch that
+        is followed is the physical one. A direct Newton solve from (b) sees
+        compressed springs (an indefinite Hessian), and on long arrays it can slide
+        down a soft collective mode to spacers hanging below their anchors. A step
+        that fails is halved; every step's answer is a verified minimum.
+        """
+        d_b = np.full(self.scene.n, self.scene.bias_anchor_depth)
+        d_c = self.scene.bias_free_length
+        q = self.geometry.q_flat
+        lam, dlam = 0.0, 0.25
+        result = None
+        while lam < 1.0:
+            trial = min(1.0, lam + dlam)
+            energy = Energy(self.geometry, k_de, bias_free_length=d_b + trial * (d_c - d_b))
+            result = self._minimize(energy, q)
+            if result.ok:
+                q, lam, dlam = result.x, trial, min(2.0 * dlam, 0.5)
+            elif dlam > 1.0 / 64:
+                dlam *= 0.5
+            else:
+                break
+        return result
+
+    def _minimize(self, energy: Energy, q0: np.ndarray) -> SolveResult:
+        return minimize(energy, q0, tol=self.scene.solver_tolerance,
+                        max_iter=self.scene.max_iterations, max_step=self.max_step)
 
     def _state(self, result: SolveResult, activation, voltage, reference_y) -> State:
         """A State from a solve; strokes are measured from ``reference_y`` (N,) [m]."""
