@@ -27,7 +27,7 @@ def as_command(values: Sequence[float] | np.ndarray, n: int, name: str) -> np.nd
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
         i = int(bad[0])
-        raise CommandError(f'{name} command: taxel {i + 1} value {a[i]!r} is not finite')
+        raise CommandError(f'{name} command: taxel {i + 1} value {float(a[i])!r} is not finite')
     return a
 
 
@@ -35,7 +35,7 @@ def activation_from_voltage(voltage: Sequence[float] | np.ndarray, scene: Scene)
     """a_i = (V_i / V_full)^2 for V_i in [0, max_voltage] [V]; (N,) activations."""
     v = as_command(voltage, scene.n, 'voltage')
     for i in np.flatnonzero((v < 0) | (v > scene.max_voltage)):
-        raise CommandError(f'voltage command: taxel {i + 1} value {v[i]!r} V is outside '
+        raise CommandError(f'voltage command: taxel {i + 1} value {float(v[i])!r} V is outside '
                            f'[0, max_voltage={scene.max_voltage!r}] V')
     return (v / scene.full_activation_voltage) ** 2
 
@@ -45,7 +45,7 @@ def check_activation(activation: Sequence[float] | np.ndarray, scene: Scene,
     """Activations as (N,), each >= 0, each <= 1 for an activation command."""
     a = as_command(activation, scene.n, name)
     for i in np.flatnonzero((a < 0) | (a > 1)):
-        raise CommandError(f'{name} command: taxel {i + 1} value {a[i]!r} is outside [0, 1]')
+        raise CommandError(f'{name} command: taxel {i + 1} value {float(a[i])!r} is outside [0, 1]')
     return a
 
 
@@ -54,8 +54,8 @@ def effective_de_stiffness(activation: np.ndarray, scene: Scene,
     """(N, 2) k_DE,ij (1 - s a_i) [N/m]; PullInError where s a_i >= 1."""
     drop = scene.activation_drop * activation
     for i in np.flatnonzero(drop >= 1.0):
-        cause = (f'voltage {voltage[i]!r} V' if voltage is not None
-                 else f'activation {activation[i]!r}')
+        cause = (f'voltage {float(voltage[i])!r} V' if voltage is not None
+                 else f'activation {float(activation[i])!r}')
         v_pull = scene.full_activation_voltage / np.sqrt(scene.activation_drop)
         raise PullInError(f'taxel {i + 1}: {cause} gives s*a = {drop[i]:.3g} >= 1, the DE '
                           f'would lose all stiffness (pull-in at {v_pull:.6g} V)')

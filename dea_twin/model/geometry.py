@@ -28,8 +28,10 @@ from .scene import Scene
 BLOCK = 9          # coordinates per taxel block (the last block has 7: no F_N)
 N_LOCAL = 11       # local coordinates per taxel
 BANDWIDTH = 10     # half-bandwidth of the Hessian in the taxel-major layout
-# Local slots.
+# Local slots (per taxel, 11).
 AX, AY, BX, BY, GX, GY, TH, EX, EY, FX, FY = range(N_LOCAL)
+# Offsets inside a global block of q (per taxel, 9).
+Q_BX, Q_BY, Q_GX, Q_GY, Q_TH, Q_EX, Q_EY, Q_FX, Q_FY = range(BLOCK)
 
 
 def n_coordinates(n_taxels: int) -> int:
@@ -116,7 +118,7 @@ class Geometry:
         self.clamp_right = np.array([scene.total_length + scene.prestretch, 0.0])
         self.q_flat = self._flat_prestretch()
         # Indices of G_1x, G_1y, G_2x, ... in q.
-        self._g_index = (BLOCK * np.arange(scene.n)[:, None] + np.array([2, 3])).reshape(-1)
+        self._g_index = (BLOCK * np.arange(scene.n)[:, None] + np.array([Q_GX, Q_GY])).reshape(-1)
         pts = self.points(self.q_flat)
         # Bias anchor H_i: below G_i of state (b) at depth w (MODEL.md 2, reading).
         self.bias_anchor = np.column_stack([pts.G[:, 0], np.full(scene.n, -scene.bias_anchor_depth)])
@@ -137,10 +139,10 @@ class Geometry:
         steps = np.column_stack([l_s, l_de, s.spacer_radius, s.spacer_radius, l_de, l_s])
         x = np.cumsum(steps.reshape(-1)).reshape(s.n, 6)
         blocks = np.zeros((s.n, BLOCK))
-        blocks[:, 0] = x[:, 0]   # B_x
-        blocks[:, 2] = x[:, 2]   # G_x
-        blocks[:, 5] = x[:, 4]   # E_x
-        blocks[:, 7] = x[:, 5]   # F_x
+        blocks[:, Q_BX] = x[:, 0]
+        blocks[:, Q_GX] = x[:, 2]
+        blocks[:, Q_EX] = x[:, 4]
+        blocks[:, Q_FX] = x[:, 5]
         return blocks.reshape(-1)[:self.layout.size].copy()
 
     def step(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:

@@ -45,7 +45,7 @@ import numpy as np
 from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded, eig_banded, eigvals_banded
 
 from .energy import Energy
-from .geometry import BANDWIDTH, BLOCK, TH
+from .geometry import BANDWIDTH, BLOCK, Q_TH
 
 # Status codes of SolveResult.status.
 CONVERGED = 0
@@ -121,13 +121,13 @@ class Scaling:
         self.energy = self.stiffness * self.length**2             # E_ref [J]
         n = energy.n
         s = np.full(n, self.length)
-        s[TH::BLOCK] = self.length / scene.spacer_radius
+        s[Q_TH::BLOCK] = self.length / scene.spacer_radius
         self.s = s
         # A step turns no spacer by more than THETA_STEP rad, whatever the trust
         # radius: far from the answer the soft rotation mode makes Newton steps of
         # several turns, and a spacer flipped by pi is another (unphysical) minimum.
         self.theta_limit = np.full(n, np.inf)
-        self.theta_limit[TH::BLOCK] = THETA_STEP * scene.spacer_radius / self.length
+        self.theta_limit[Q_TH::BLOCK] = THETA_STEP * scene.spacer_radius / self.length
         # band_scale[u + i - j, j] = s_i s_j / E_ref, zero outside the matrix.
         u = BANDWIDTH
         self.band_scale = np.zeros((u + 1, n))

@@ -1,0 +1,38 @@
+"""Pieces shared by the subcommands: scene arguments and their parsing."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..model.errors import SceneError
+from ..model.scene import Scene, load_scene, parse_value
+
+
+def add_scene_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('scene', metavar='SCENE', help='scene file (ROS 2 parameters YAML)')
+    p.add_argument('--set', dest='overrides', action='append', default=[], metavar='KEY=VALUE',
+                   help='override a scene key; VALUE is YAML, e.g. --set taxels=5 or '
+                        '--set spacer_radius=[0.002,0.0025,0.003] (repeatable)')
+
+
+def parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition('=')
+        if not sep or not key:
+            raise SceneError(f'--set {item!r}: expected KEY=VALUE')
+        out[key.strip()] = parse_value(value)
+    return out
+
+
+def scene_from_args(args: argparse.Namespace) -> Scene:
+    return load_scene(args.scene, **parse_overrides(args.overrides))
+
+
+def parse_list(text: str, name: str) -> list[float]:
+    """'0,1,0' -> [0.0, 1.0, 0.0]; a one-line error naming the option otherwise."""
+    try:
+        return [float(x) for x in text.split(',')]
+    except ValueError:
+        from ..model.errors import CommandError
+        raise CommandError(f'--{name} {text!r}: expected comma-separated numbers') from None

@@ -1,0 +1,144 @@
+"""Twin states to ROS messages, and ROS command messages to command arrays.
+
+Axes (REP-103): frame ``dea_array`` has x along the array, z up; the model plane
+(x, y) maps to (x, z), and the spacer angle theta (counter-clockwise in the model
+plane, from x towards up) is a rotation about -y: q = (w=cos(theta/2), y=-sin(theta/2)).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ..model.errors import CommandError
+from ..model.twin import State
+from .topics import FRAME_ID, taxel_names
+
+
+def array_msg(values: Sequence[float] | np.ndarray, label: str = 'taxel') -> Float64MultiArray:
+    """A 1-D Float64MultiArray with one labelled dimension."""
+    data = [float(x) for x in np.asarray(values, dtype=float).ravel()]
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(data), stride=len(data))]
+    msg.data = data
+    return msg
+
+
+def _point(xy: np.ndarray) -> Point:
+    return Point(x=float(xy[0]), y=0.0, z=float(xy[1]))
+
+
+def theta_quaternion(theta: float) -> Quaternion:
+    """The rotation by ``theta`` [rad] about -y (counter-clockwise in the model plane)."""
+    return Quaternion(x=0.0, y=-math.sin(theta / 2.0), z=0.0, w=math.cos(theta / 2.0))
+
+
+def pose_array(state: State, stamp: Time) -> PoseArray:
+    msg = PoseArray()
+    msg.header.stamp = stamp
+    msg.header.frame_id = FRAME_ID
+    msg.poses = [Pose(position=_point(g), orientation=theta_quaternion(float(t)))
+                 for g, t in zip(state.G, state.theta)]
+    return msg
+
+
+def joint_states(state: State, stamp: Time) -> JointState:
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = FRAME_ID
+    msg.name = taxel_names(len(state.stroke))
+    msg.position = [float(x) for x in state.stroke]
+    return msg
+
+
+def _color(r: float, g: float, b: float, a: float = 1.0) -> ColorRGBA:
+    return ColorRGBA(r=r, g=g, b=b, a=a)
+
+
+def markers(state: State, bias_anchor: np.ndarray, stamp: Time) -> MarkerArray:
+    """Membrane (A-B-C, D-E-F), spacers (C-D) and bias springs (G to anchor) as line lists."""
+    p = state.points
+    def line_list(ns: str, mid: int, pairs, width: float, color: ColorRGBA) -> Marker:
+        m = Marker()
+        m.header.stamp = stamp
+        m.header.frame_id = FRAME_ID
+        m.ns, m.id, m.type, m.action = ns, mid, Marker.LINE_LIST, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = width
+        m.color = color
+        m.points = [_point(xy) for a, b in pairs for xy in (a, b)]
+        return m
+
+    n = len(p.G)
+    membrane = [(seg[0][i], seg[1][i]) for i in range(n)
+                for seg in ((p.A, p.B), (p.B, p.C), (p.D, p.E), (p.E, p.F))]
+    spacers = [(p.C[i], p.D[i]) for i in range(n)]
+    springs = [(p.G[i], bias_anchor[i]) for i in range(n)]
+    centres = Marker()
+    centres.header.stamp = stamp
+    centres.header.frame_id = FRAME_ID
+    centres.ns, centres.id, centres.type, centres.action = 'spacer_centres', 0, Marker.SPHERE_LIST, Marker.ADD
+    centres.pose.orientation.w = 1.0
+    centres.scale.x = centres.scale.y = centres.scale.z = 0.0015
+    centres.color = _color(0.9, 0.3, 0.1)
+    centres.points = [_point(g) for g in p.G]
+    return MarkerArray(markers=[
+        line_list('membrane', 0, membrane, 0.0005, _color(0.2, 0.4, 1.0)),
+        line_list('spacers', 0, spacers, 0.0015, _color(0.3, 0.3, 0.3)),
+        line_list('bias_springs', 0, springs, 0.0003, _color(0.1, 0.7, 0.2)),
+        centres,
+    ])
+
+
+LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
+          'ERROR': DiagnosticStatus.ERROR}
+
+
+def diagnostics(name: str, level: str, message: str, values: dict[str, object],
+                stamp: Time) -> DiagnosticArray:
+    status = DiagnosticStatus(level=LEVELS[level], name=name, message=message,
+                              hardware_id='dea_twin')
+    status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = stamp
+    return msg
+
+
+def multiarray_values(msg: Float64MultiArray) -> np.ndarray:
+    return np.asarray(msg.data, dtype=float)
+
+
+def taxel_command(msg: JointState, n: int) -> tuple[str, dict[int, float]]:
+    """Parse a per-taxel JointState command: ('activation' | 'voltage', {index: value}).
+
+    Names must be ``taxel_1``..``taxel_N`` without repeats; exactly one of position
+    (activation) or effort (voltage [V]) is given, one value per name. Raises
+    CommandError naming the problem.
+    """
+    names = list(msg.name)
+    pos, eff = list(msg.position), list(msg.effort)
+    if not names:
+        raise CommandError('taxel command has no names (expected taxel_1..taxel_N)')
+    if bool(pos) == bool(eff):
+        raise CommandError('taxel command must give exactly one of position (activation) '
+                           f'or effort (voltage); got {len(pos)} positions, {len(eff)} efforts')
+    values = pos or eff
+    if len(values) != len(names):
+        raise CommandError(f'taxel command has {len(names)} names but {len(values)} values')
+    known = {f'taxel_{i + 1}': i for i in range(n)}
+    out: dict[int, float] = {}
+    for name, v in zip(names, values):
+        if name not in known:
+            raise CommandError(f"taxel command: unknown name '{name}' (expected taxel_1..taxel_{n})")
+        if known[name] in out:
+            raise CommandError(f"taxel command: name '{name}' given twice")
+        out[known[name]] = float(v)
+    return ('activation' if pos else 'voltage'), out

@@ -1,0 +1,83 @@
+"""The twin node's topics: names, message types and the QoS each uses, with the reason.
+
+Names are relative to the node (``~/activation`` is ``/dea_twin/activation`` for
+the default node name and namespace), except ``/diagnostics``, which is global by
+ROS convention. The recorder and the tests read this table, so there is one truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# Commands: RELIABLE so no command is lost on the wire unaccounted (the node does
+# its own newest-wins coalescing, and counts it); VOLATILE so a command published
+# before the node started never actuates it; a deep KEEP_LAST queue only absorbs
+# bursts between two executor wake-ups. A BEST_EFFORT publisher does not match (rclpy
+# logs "incompatible QoS").
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+
+# State outputs: RELIABLE (matches both reliable and best-effort subscribers),
+# VOLATILE (the publish_rate heartbeat re-sends the current state anyway),
+# KEEP_LAST 10 so a slow subscriber gets the newest states, not a backlog.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
+# Markers: TRANSIENT_LOCAL depth 1 ("latched"), so RViz or Foxglove opened later
+# draws the array at once. Still matches VOLATILE subscribers.
+MARKER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# /diagnostics: the diagnostic_aggregator convention (reliable, volatile, depth 10).
+DIAGNOSTICS_QOS = STATE_QOS
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the twin node."""
+
+    name: str           # relative to the node ('~/x') or absolute ('/diagnostics')
+    type: str           # 'pkg/msg/Name'
+    qos: QoSProfile
+    direction: str      # 'in' (the node subscribes) or 'out' (the node publishes)
+    description: str
+
+    def resolve(self, node: str = '/dea_twin') -> str:
+        """The absolute name for a node's fully qualified name, e.g. '/ns/dea_twin'."""
+        if self.name.startswith('~/'):
+            return node.rstrip('/') + '/' + self.name[2:]
+        return self.name
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic('~/activation', 'std_msgs/msg/Float64MultiArray', COMMAND_QOS, 'in',
+          'N activations in [0, 1] (ros2_control forward-command convention)'),
+    Topic('~/voltage', 'std_msgs/msg/Float64MultiArray', COMMAND_QOS, 'in',
+          'N voltages [V] in [0, max_voltage]'),
+    Topic('~/taxel_commands', 'sensor_msgs/msg/JointState', COMMAND_QOS, 'in',
+          'per-taxel command: names taxel_i, position = activation or effort = voltage [V]'),
+    Topic('~/spacer_poses', 'geometry_msgs/msg/PoseArray', STATE_QOS, 'out',
+          'spacer poses in frame dea_array (x along the array, z up; theta about -y)'),
+    Topic('~/strokes', 'std_msgs/msg/Float64MultiArray', STATE_QOS, 'out',
+          'N strokes G_iy - G_iy(reference) [m]'),
+    Topic('~/joint_states', 'sensor_msgs/msg/JointState', STATE_QOS, 'out',
+          'taxel_i: position = stroke [m]'),
+    Topic('~/capacitance', 'std_msgs/msg/Float64MultiArray', STATE_QOS, 'out',
+          'N self-sensing capacitances [F]'),
+    Topic('~/markers', 'visualization_msgs/msg/MarkerArray', MARKER_QOS, 'out',
+          'membrane cross-section, spacers and bias springs for RViz / Foxglove'),
+    Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS, 'out',
+          'solver and command health'),
+)
+TOPIC_BY_NAME = {t.name: t for t in TOPICS}
+FRAME_ID = 'dea_array'
+
+
+def taxel_names(n: int) -> list[str]:
+    """['taxel_1', ..., 'taxel_N']."""
+    return [f'taxel_{i + 1}' for i in range(n)]

@@ -1,0 +1,49 @@
+"""Shared test helpers: one tolerance helper, seeded RNGs, and the equilibrium certificate."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.testing as npt
+
+from dea_twin.model.activation import effective_de_stiffness
+from dea_twin.model.energy import Energy, band_to_dense
+from dea_twin.model.solver import Scaling
+
+RTOL = 1e-7
+ATOL = 0.0
+
+
+def assert_allclose(actual, desired, rtol: float = RTOL, atol: float = ATOL, err_msg: str = ''):
+    """The project's one tolerance helper (numpy's, with the project's defaults)."""
+    npt.assert_allclose(actual, desired, rtol=rtol, atol=atol, err_msg=err_msg)
+
+
+def rng(seed: int = 0) -> np.random.Generator:
+    return np.random.default_rng(seed)
+
+
+def energy_of(twin, state) -> Energy:
+    """The Energy a state was solved with (its activation folded in)."""
+    return Energy(twin.geometry, effective_de_stiffness(state.activation, twin.scene))
+
+
+def assert_verified_minimum(twin, state, force_tol: float = 1e-6, dense_limit: int = 400):
+    """Independent certificate of a minimum: small gradient, positive-definite Hessian.
+
+    The gradient is re-evaluated here (not taken from the solver) and the
+    eigenvalues come from numpy's dense eigvalsh of the scaled Hessian (the solver
+    uses banded Cholesky), for n <= dense_limit; above it, from the banded
+    eigensolver via the result.
+    """
+    assert state.ok, state.message
+    energy = energy_of(twin, state)
+    _, g, band = energy.evaluate(state.q)
+    sc = Scaling(energy)
+    force = sc.force(sc.gradient(g))
+    assert force < force_tol, f'residual force {force:.3g} N'
+    if energy.n <= dense_limit:
+        lam = np.linalg.eigvalsh(band_to_dense(band * sc.band_scale))[0]
+    else:
+        lam = state.result.smallest_eigenvalue() / sc.stiffness
+    assert lam > 0, f'smallest scaled eigenvalue {lam:.3g} <= 0: not a minimum'
+    return lam
