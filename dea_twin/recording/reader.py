@@ -1,0 +1,202 @@
+"""Reading MCAP recordings: a summary like ``ros2 bag info``, and every message.
+
+A complete file is summarised from its summary section. A file without one (the
+recorder was killed) is scanned linearly: every complete chunk is read (its CRC
+checked) and the scan stops at the first record cut short, so the summary
+covers all but the chunk that was open when the writer died.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, field
+from typing import Iterator
+
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from .errors import RecordingError
+
+
+@dataclass
+class ChannelSummary:
+    topic: str
+    type: str
+    message_encoding: str
+    schema_encoding: str
+    count: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    offered_qos_profiles: str = ''
+
+
+@dataclass
+class RecordingSummary:
+    path: str
+    size: int
+    complete: bool                 # True: the summary section and footer were read
+    profile: str = ''
+    library: str = ''
+    message_count: int = 0
+    start_ns: int | None = None
+    end_ns: int | None = None
+    chunk_count: int = 0
+    channels: list[ChannelSummary] = field(default_factory=list)
+    note: str = ''                 # why the file was scanned, where it was cut
+
+    @property
+    def duration_s(self) -> float:
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d['duration_s'] = self.duration_s
+        return d
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    topic: str
+    type: str
+    schema: str
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes
+
+
+def _open(path: str | os.PathLike):
+    try:
+        return open(path, 'rb')
+    except OSError as e:
+        raise RecordingError(f"cannot read '{os.fspath(path)}': {e.strerror}") from None
+
+
+def summarize(path: str | os.PathLike) -> RecordingSummary:
+    """The summary of an MCAP file, complete or truncated; RecordingError if it is not MCAP."""
+    path = os.fspath(path)
+    with _open(path) as f:
+        size = os.fstat(f.fileno()).st_size
+        if f.read(8) != b'\x89MCAP0\r\n':
+            raise RecordingError(f"'{path}' is not an MCAP file (bad magic)")
+        f.seek(0)
+        summary = None
+        try:
+            reader = make_reader(f)
+            header = reader.get_header()
+            summary = reader.get_summary()
+        except Exception:  # noqa: BLE001 - no footer / no summary: scan instead
+            summary = None
+        if summary is not None and summary.statistics is not None:
+            st = summary.statistics
+            out = RecordingSummary(path, size, True, header.profile, header.library,
+                                   st.message_count, st.message_start_time, st.message_end_time,
+                                   st.chunk_count)
+            for cid, ch in sorted(summary.channels.items()):
+                sc = summary.schemas.get(ch.schema_id)
+                out.channels.append(ChannelSummary(
+                    ch.topic, sc.name if sc else '', ch.message_encoding,
+                    sc.encoding if sc else '', st.channel_message_counts.get(cid, 0),
+                    None, None, ch.metadata.get('offered_qos_profiles', '')))
+            # First/last times per channel need the messages; cheap for our file sizes.
+            if any(c.count for c in out.channels):
+                by_topic = {c.topic: c for c in out.channels}
+                for m in iter_messages(path):
+                    c = by_topic[m.topic]
+                    c.first_ns = m.log_time_ns if c.first_ns is None else min(c.first_ns, m.log_time_ns)
+                    c.last_ns = m.log_time_ns if c.last_ns is None else max(c.last_ns, m.log_time_ns)
+            return out
+    return _scan_summary(path, size)
+
+
+def _scan_summary(path: str, size: int) -> RecordingSummary:
+    out = RecordingSummary(path, size, False, note='no summary section: scanned linearly')
+    chans: dict[int, ChannelSummary] = {}
+    for rec, state in _scan(path):
+        if isinstance(rec, Header):
+            out.profile, out.library = rec.profile, rec.library
+        elif isinstance(rec, Chunk):
+            out.chunk_count += 1
+        elif isinstance(rec, ChannelSummary):
+            chans.setdefault(state, rec)
+        elif isinstance(rec, RecordedMessage):
+            c = chans[state]
+            c.count += 1
+            out.message_count += 1
+            t = rec.log_time_ns
+            c.first_ns = t if c.first_ns is None else min(c.first_ns, t)
+            c.last_ns = t if c.last_ns is None else max(c.last_ns, t)
+            out.start_ns = t if out.start_ns is None else min(out.start_ns, t)
+            out.end_ns = t if out.end_ns is None else max(out.end_ns, t)
+        elif isinstance(rec, str):
+            out.note = rec
+            if state == 'complete':
+                out.complete = False
+    out.channels = [chans[k] for k in sorted(chans)]
+    return out
+
+
+def _scan(path: str) -> Iterator[tuple[object, object]]:
+    """Linear scan: yields (Header|Chunk|ChannelSummary|RecordedMessage|note, info)."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with _open(path) as f:
+        reader = StreamReader(f, emit_chunks=True, validate_crcs=True)
+        it = reader.records
+        chunks = 0
+        while True:
+            try:
+                rec = next(it)
+            except StopIteration:
+                return
+            except Exception as e:  # noqa: BLE001 - any cut-short record ends the scan
+                why = f'{type(e).__name__}: {e}' if str(e) else type(e).__name__
+                yield (f'file cut short after {chunks} complete chunks ({why}); '
+                       'the rest is lost', 'truncated')
+                return
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except Exception as e:  # noqa: BLE001
+                    yield (f'chunk {chunks + 1} unreadable ({e}); the rest is lost', 'truncated')
+                    return
+                chunks += 1
+                yield rec, None
+                records = inner
+            else:
+                records = [rec]
+            for r in records:
+                if isinstance(r, Header):
+                    yield r, None
+                elif isinstance(r, Schema):
+                    schemas[r.id] = r
+                elif isinstance(r, Channel):
+                    if r.id not in channels:
+                        channels[r.id] = r
+                        sc = schemas.get(r.schema_id)
+                        yield ChannelSummary(r.topic, sc.name if sc else '', r.message_encoding,
+                                             sc.encoding if sc else '',
+                                             offered_qos_profiles=r.metadata.get(
+                                                 'offered_qos_profiles', '')), r.id
+                elif isinstance(r, Message):
+                    ch = channels.get(r.channel_id)
+                    if ch is None:
+                        continue
+                    sc = schemas.get(ch.schema_id)
+                    yield RecordedMessage(ch.topic, sc.name if sc else '',
+                                          sc.data.decode('utf-8') if sc else '', r.log_time,
+                                          r.publish_time, r.sequence, bytes(r.data)), r.channel_id
+                elif isinstance(r, (DataEnd, Footer)):
+                    pass
+
+
+def iter_messages(path: str | os.PathLike, topics: list[str] | None = None
+                  ) -> Iterator[RecordedMessage]:
+    """Every readable message in file order (all complete chunks of a truncated file)."""
+    wanted = None if topics is None else set(topics)
+    for rec, _ in _scan(os.fspath(path)):
+        if isinstance(rec, RecordedMessage) and (wanted is None or rec.topic in wanted):
+            yield rec

@@ -1,0 +1,116 @@
+"""The recorder node: ROS 2 topics, taken serialized, into an MCAP file (rosbag2 ``ros2`` profile).
+
+Each topic is subscribed with ``raw=True`` (the CDR bytes as they came off the
+wire) once its type is known: from the twin's topic table for the default
+topics, else from the ROS graph when a publisher appears. The subscription QoS
+adapts to the publishers, as rosbag2 does (reliable if every publisher is,
+transient_local if every publisher is). A topic's channel is registered at its
+first message, with the publishers' QoS as ``offered_qos_profiles``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ..recording import QosRecord, RecordingWriter, message_definition, offered_qos_yaml
+from ..recording.errors import RecordingError
+from .topics import TOPICS
+
+
+def default_topics(node: str = '/dea_twin') -> dict[str, str]:
+    """{absolute topic: type} of everything the twin node ``node`` publishes and subscribes."""
+    return {t.resolve(node): t.type for t in TOPICS}
+
+
+def message_class(type_name: str) -> Any:
+    """The Python class of 'pkg/msg/Name'; RecordingError when it cannot be imported."""
+    parts = type_name.split('/')
+    if len(parts) != 3 or parts[1] != 'msg':
+        raise RecordingError(f"message type '{type_name}' is not of the form pkg/msg/Name")
+    try:
+        return getattr(importlib.import_module(f'{parts[0]}.msg'), parts[2])
+    except (ImportError, AttributeError):
+        raise RecordingError(f"message type '{type_name}' is not installed") from None
+
+
+def _ns(d: Any) -> int | None:
+    ns = int(d.nanoseconds)
+    return None if ns <= 0 or ns >= 2147483647 * 10**9 else ns
+
+
+def qos_record(p: QoSProfile) -> QosRecord:
+    return QosRecord(history=int(p.history), depth=int(p.depth),
+                     reliability=int(p.reliability), durability=int(p.durability),
+                     deadline_ns=_ns(p.deadline), lifespan_ns=_ns(p.lifespan),
+                     liveliness=int(p.liveliness),
+                     liveliness_lease_duration_ns=_ns(p.liveliness_lease_duration),
+                     avoid_ros_namespace_conventions=bool(p.avoid_ros_namespace_conventions))
+
+
+class RecorderNode(Node):
+    """Records ``topics`` ({absolute name: type or None}) into ``writer`` until shut down."""
+
+    def __init__(self, writer: RecordingWriter, topics: dict[str, str | None], *,
+                 node_name: str = 'dea_twin_recorder', poll_period: float = 0.1):
+        super().__init__(node_name)
+        for t in topics:
+            if not t.startswith('/'):
+                raise RecordingError(f"topic '{t}' is not an absolute name (start it with /)")
+        self._writer = writer
+        self._wanted = dict(topics)
+        self._subs: dict[str, Any] = {}
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, str] = {}
+        self.counts: dict[str, int] = {t: 0 for t in topics}
+        self._poll()
+        self.create_timer(poll_period, self._poll)
+        self.create_timer(min(0.1, writer.chunk_seconds / 4), writer.tick)
+
+    @property
+    def subscribed(self) -> list[str]:
+        return sorted(self._subs)
+
+    def _poll(self) -> None:
+        """Subscribe to every wanted topic whose type is known."""
+        graph = dict(self.get_topic_names_and_types())
+        for topic, type_name in self._wanted.items():
+            if topic in self._subs:
+                continue
+            type_name = type_name or (graph.get(topic) or [None])[0]
+            if type_name is None:
+                continue
+            if type_name not in self._schemas:
+                self._schemas[type_name] = message_definition(type_name)
+            self._subs[topic] = self.create_subscription(
+                message_class(type_name), topic,
+                lambda data, info, t=topic, ty=type_name: self._on_message(t, ty, data, info),
+                self._qos_for(topic), raw=True)
+            self.get_logger().info(f'recording {topic} [{type_name}]')
+
+    def _qos_for(self, topic: str) -> QoSProfile:
+        pubs = [p.qos_profile for p in self.get_publishers_info_by_topic(topic)]
+        reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
+        latched = bool(pubs) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                          reliability=(ReliabilityPolicy.RELIABLE if reliable
+                                       else ReliabilityPolicy.BEST_EFFORT),
+                          durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                                      else DurabilityPolicy.VOLATILE))
+
+    def _on_message(self, topic: str, type_name: str, data: bytes, info: dict) -> None:
+        log_time = time.time_ns()
+        cid = self._channels.get(topic)
+        if cid is None:
+            offered = [qos_record(p.qos_profile) for p in self.get_publishers_info_by_topic(topic)]
+            cid = self._writer.add_channel(topic, type_name, self._schemas[type_name],
+                                           offered_qos_yaml(offered))
+            self._channels[topic] = cid
+        publish_time = int(info.get('source_timestamp') or log_time) if isinstance(info, dict) \
+            else log_time
+        self._writer.write(cid, data, log_time, publish_time)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
