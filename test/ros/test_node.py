@@ -1,0 +1,246 @@
+"""The twin node over real loopback DDS: outputs equal dea_twin.Twin, names, parameters, bad commands."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import SCENE, diag_values
+from helpers import assert_allclose
+
+import dea_twin
+from dea_twin.ros.topics import COMMAND_QOS, STATE_QOS, MARKER_QOS
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from geometry_msgs.msg import PoseArray  # noqa: E402
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
+ATOL_M = 1e-11      # two warm-started solves agree to the solver tolerance (1e-10 l_DE0)
+
+
+class Twinside:
+    """Probe wiring for one twin node at ``prefix`` (e.g. '/dea_twin')."""
+
+    def __init__(self, probe, prefix: str = '/dea_twin', strokes_topic: str | None = None):
+        self.probe, self.prefix = probe, prefix
+        self.activation = probe.pub(Float64MultiArray, f'{prefix}/activation', COMMAND_QOS)
+        self.voltage = probe.pub(Float64MultiArray, f'{prefix}/voltage', COMMAND_QOS)
+        self.taxel = probe.pub(JointState, f'{prefix}/taxel_commands', COMMAND_QOS)
+        self.strokes = probe.sub(Float64MultiArray, strokes_topic or f'{prefix}/strokes', STATE_QOS)
+        self.poses = probe.sub(PoseArray, f'{prefix}/spacer_poses', STATE_QOS)
+        self.joints = probe.sub(JointState, f'{prefix}/joint_states', STATE_QOS)
+        self.capacitance = probe.sub(Float64MultiArray, f'{prefix}/capacitance', STATE_QOS)
+        self.markers = probe.sub(MarkerArray, f'{prefix}/markers', MARKER_QOS)
+        self.diag = probe.sub(DiagnosticArray, '/diagnostics', STATE_QOS)
+
+    def wait_ready(self) -> None:
+        self.probe.wait_for(lambda: (self.activation.get_subscription_count() > 0
+                                     and self.voltage.get_subscription_count() > 0
+                                     and self.taxel.get_subscription_count() > 0
+                                     and self.strokes and self.joints and self.poses
+                                     and self.capacitance and self.diag),
+                            timeout=20, what=f'the twin at {self.prefix}')
+        self.probe.spin_for(0.3)
+
+    def counters(self) -> dict[str, str]:
+        return diag_values(self.diag[-1])
+
+    def wait_counter(self, key: str, value: int, timeout: float = 10) -> dict[str, str]:
+        self.probe.wait_for(lambda: self.diag and int(self.counters()[key]) >= value,
+                            timeout=timeout, what=f'{key} >= {value}')
+        return self.counters()
+
+    def settle(self) -> None:
+        """Let the messages of the last solve arrive on every topic (a heartbeat repeats them)."""
+        n = len(self.strokes)
+        self.probe.wait_for(lambda: len(self.strokes) > n + 1, timeout=5, what='a heartbeat')
+        self.probe.spin_for(0.05)
+
+
+def assert_state_equal(side: Twinside, state) -> None:
+    """The latest message of every output topic equals a dea_twin State."""
+    assert_allclose(side.strokes[-1].data, state.stroke, rtol=1e-6, atol=ATOL_M)
+    js = side.joints[-1]
+    assert list(js.name) == [f'taxel_{i + 1}' for i in range(len(state.stroke))]
+    assert_allclose(js.position, state.stroke, rtol=1e-6, atol=ATOL_M)
+    poses = side.poses[-1]
+    assert poses.header.frame_id == 'dea_array'
+    xyz = np.array([[p.position.x, p.position.y, p.position.z] for p in poses.poses])
+    assert_allclose(xyz[:, 0], state.G[:, 0], rtol=1e-9, atol=ATOL_M)
+    assert_allclose(xyz[:, 1], 0.0, atol=0)
+    assert_allclose(xyz[:, 2], state.G[:, 1], rtol=1e-9, atol=ATOL_M)
+    # rotation about -y by theta: (w, y) = (cos theta/2, -sin theta/2)
+    theta = np.array([2 * math.atan2(-p.orientation.y, p.orientation.w) for p in poses.poses])
+    assert_allclose(theta, state.theta, rtol=1e-6, atol=1e-9)
+    for p in poses.poses:
+        assert p.orientation.x == 0.0 and p.orientation.z == 0.0
+    assert_allclose(side.capacitance[-1].data, state.capacitance, rtol=1e-9)
+
+
+def test_commands_in_states_out_equal_the_twin(procs, probe):
+    procs.twin()
+    side = Twinside(probe)
+    side.wait_ready()
+    twin = dea_twin.Twin(dea_twin.load_scene(SCENE))
+    assert_state_equal(side, twin.reference)
+
+    side.activation.publish(Float64MultiArray(data=[0.0, 1.0, 0.0]))
+    side.wait_counter('commands_solved', 1)
+    side.settle()
+    assert_state_equal(side, twin.update(activation=[0.0, 1.0, 0.0]))
+
+    # the per-taxel path: taxel_1 to 0.5, the others keep their last command
+    side.taxel.publish(JointState(name=['taxel_1'], position=[0.5]))
+    side.wait_counter('commands_solved', 2)
+    side.settle()
+    assert_state_equal(side, twin.update(activation=[0.5, 1.0, 0.0]))
+
+    side.voltage.publish(Float64MultiArray(data=[4000.0, 0.0, 2000.0]))
+    side.wait_counter('commands_solved', 3)
+    side.settle()
+    assert_state_equal(side, twin.update(voltage=[4000.0, 0.0, 2000.0]))
+
+    side.taxel.publish(JointState(name=['taxel_2', 'taxel_3'], effort=[1000.0, 0.0]))
+    c = side.wait_counter('commands_solved', 4)
+    side.settle()
+    assert_state_equal(side, twin.update(voltage=[4000.0, 1000.0, 0.0]))
+    assert c['commands_received'] == '4' and c['commands_refused'] == '0'
+    assert side.diag[-1].status[0].level == DiagnosticStatus.OK
+
+    # markers: membrane, spacers, bias springs drawn in the array frame
+    m = {mk.ns: mk for mk in side.markers[-1].markers}
+    assert {'membrane', 'spacers', 'bias_springs'} <= set(m)
+    assert all(mk.header.frame_id == 'dea_array' for mk in m.values())
+    assert len(m['membrane'].points) == 3 * 4 * 2 and len(m['spacers'].points) == 3 * 2
+    pts = twin.state.points
+    assert_allclose([m['spacers'].points[0].x, m['spacers'].points[0].z], pts.C[0], atol=ATOL_M)
+    assert_allclose([m['bias_springs'].points[1].x, m['bias_springs'].points[1].z],
+                    twin.geometry.bias_anchor[0], atol=1e-12)
+
+
+def test_namespace_and_remap(procs, probe):
+    procs.twin('-r', '__ns:=/left', '-r', '/left/dea_twin/strokes:=/left/strokes_out')
+    side = Twinside(probe, '/left/dea_twin', strokes_topic='/left/strokes_out')
+    default = probe.sub(Float64MultiArray, '/dea_twin/strokes', STATE_QOS)
+    side.wait_ready()
+    side.activation.publish(Float64MultiArray(data=[0.0, 0.0, 1.0]))
+    side.wait_counter('commands_solved', 1)
+    side.settle()
+    twin = dea_twin.Twin(dea_twin.load_scene(SCENE))
+    assert_state_equal(side, twin.update(activation=[0.0, 0.0, 1.0]))
+    assert default == [], 'the namespaced twin published on the default name'
+    names = dict(probe.node.get_topic_names_and_types())
+    assert '/left/dea_twin/strokes' not in names
+
+
+def _call(probe, client, request, timeout=10.0):
+    assert client.wait_for_service(timeout_sec=timeout), f'service {client.srv_name} not found'
+    future = client.call_async(request)
+    probe.wait_for(future.done, timeout=timeout, what=f'{client.srv_name} response')
+    return future.result()
+
+
+def _double(name: str, value: float) -> ParameterMsg:
+    return ParameterMsg(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                        double_value=value))
+
+
+def test_parameters_live_update_and_rejection(procs, probe):
+    procs.twin()
+    side = Twinside(probe)
+    side.wait_ready()
+    setp = probe.node.create_client(SetParameters, '/dea_twin/set_parameters')
+    getp = probe.node.create_client(GetParameters, '/dea_twin/get_parameters')
+    twin = dea_twin.Twin(dea_twin.load_scene(SCENE))
+
+    side.activation.publish(Float64MultiArray(data=[0.0, 1.0, 0.0]))
+    side.wait_counter('commands_solved', 1)
+    twin.update(activation=[0.0, 1.0, 0.0])
+
+    res = _call(probe, setp, SetParameters.Request(parameters=[_double('bias_stiffness', 1e4)]))
+    assert res.results[0].successful, res.results[0].reason
+    side.wait_counter('reconfigured', 1)
+    side.settle()
+    assert_state_equal(side, twin.reconfigure(bias_stiffness=1e4))
+
+    bad = _call(probe, setp, SetParameters.Request(parameters=[_double('bias_stiffness', -5.0)]))
+    r = bad.results[0]
+    assert not r.successful
+    assert 'bias_stiffness' in r.reason and '-5' in r.reason, r.reason
+
+    ro = _call(probe, setp, SetParameters.Request(parameters=[ParameterMsg(
+        name='taxels', value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                            integer_value=4))]))
+    assert not ro.results[0].successful and 'read-only' in ro.results[0].reason
+
+    got = _call(probe, getp, GetParameters.Request(names=['bias_stiffness', 'taxels']))
+    assert got.values[0].double_value == 1e4 and got.values[1].integer_value == 3
+    side.settle()
+    assert_state_equal(side, twin.state)        # the rejected change left the twin as it was
+
+
+def test_bad_commands_refused_good_ones_served(procs, probe):
+    procs.twin()
+    side = Twinside(probe)
+    side.wait_ready()
+    twin = dea_twin.Twin(dea_twin.load_scene(SCENE))
+    bad = [
+        (side.activation, Float64MultiArray(data=[0.0, 1.0])),              # wrong length
+        (side.activation, Float64MultiArray(data=[0.0, math.nan, 0.0])),    # NaN
+        (side.activation, Float64MultiArray(data=[0.0, math.inf, 0.0])),    # inf
+        (side.activation, Float64MultiArray(data=[0.0, 1.5, 0.0])),         # above 1
+        (side.activation, Float64MultiArray(data=[-0.1, 0.0, 0.0])),        # below 0
+        (side.voltage, Float64MultiArray(data=[0.0, 6000.0, 0.0])),         # above max_voltage
+        (side.voltage, Float64MultiArray(data=[-1.0, 0.0, 0.0])),           # negative
+        (side.taxel, JointState(name=['taxel_7'], position=[0.5])),         # unknown taxel
+        (side.taxel, JointState(name=['taxel_1'], position=[0.5], effort=[1.0])),  # both
+    ]
+    good = Float64MultiArray(data=[1.0, 0.0, 0.0])
+    side.activation.publish(good)
+    for pub, msg in bad:
+        pub.publish(msg)
+    c = side.wait_counter('commands_refused', len(bad))
+    side.wait_counter('commands_solved', 1)
+    side.settle()
+    assert_state_equal(side, twin.update(activation=[1.0, 0.0, 0.0]))
+    c = side.counters()
+    assert int(c['commands_received']) == len(bad) + 1
+    assert 'command refused' in c['last_error']
+    assert side.diag[-1].status[0].level == DiagnosticStatus.WARN
+
+    # good commands go on being served after the bad ones
+    side.activation.publish(Float64MultiArray(data=[0.0, 0.0, 1.0]))
+    side.wait_counter('commands_solved', 2)
+    side.settle()
+    assert_state_equal(side, twin.update(activation=[0.0, 0.0, 1.0]))
+    assert side.diag[-1].status[0].level == DiagnosticStatus.OK
+
+
+def test_failed_solve_is_not_published(procs, probe):
+    procs.twin()
+    side = Twinside(probe)
+    side.wait_ready()
+    # One Newton iteration: the reference (already converged) re-solves, a big command cannot.
+    setp = probe.node.create_client(SetParameters, '/dea_twin/set_parameters')
+    res = _call(probe, setp, SetParameters.Request(parameters=[ParameterMsg(
+        name='max_iterations', value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                                    integer_value=1))]))
+    assert res.results[0].successful, res.results[0].reason
+    side.wait_counter('reconfigured', 1)
+    side.settle()
+    before = list(side.strokes[-1].data)
+    n_before = len(side.strokes)
+    side.activation.publish(Float64MultiArray(data=[1.0, 1.0, 1.0]))
+    c = side.wait_counter('solves_failed', 1)
+    assert c['converged'] == 'False'
+    assert side.diag[-1].status[0].level == DiagnosticStatus.ERROR
+    assert 'previous state stands' in side.diag[-1].status[0].message
+    side.settle()
+    assert len(side.strokes) > n_before          # heartbeats go on ...
+    for msg in side.strokes[n_before:]:          # ... with the previous state only
+        assert list(msg.data) == before
