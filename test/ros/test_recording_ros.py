@@ -1,0 +1,136 @@
+"""The recorder over real loopback DDS: round trip, clean stop on SIGINT/SIGTERM, kill -9."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import diag_values
+from mcap.reader import make_reader
+from rclpy.serialization import deserialize_message
+
+from dea_twin.recording import parse_definition, parse_offered_qos_yaml, summarize
+from dea_twin.recording.reader import iter_messages
+from dea_twin.recording.schema import find_msg_file
+from dea_twin.ros.recorder import message_class
+from dea_twin.ros.topics import COMMAND_QOS, STATE_QOS
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+
+def _start(procs, tmp_path, *extra, name='rec'):
+    out = tmp_path / f'{name}.mcap'
+    p = procs.start(name, ['-m', 'dea_twin.cli', 'record', '-o', str(out), *extra])
+    return p, out
+
+
+def _ready(probe, cmd_pub, n_subscribers: int, strokes_box):
+    probe.wait_for(lambda: cmd_pub.get_subscription_count() >= n_subscribers and strokes_box,
+                   timeout=20, what=f'{n_subscribers} subscribers and the twin')
+    probe.spin_for(0.5)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_recording_round_trip(procs, probe, tmp_path, sig):
+    procs.twin()
+    rec, out = _start(procs, tmp_path)
+    cmd = probe.pub(Float64MultiArray, '/dea_twin/activation', COMMAND_QOS)
+    strokes_raw = probe.sub(Float64MultiArray, '/dea_twin/strokes', STATE_QOS, raw=True)
+    diag = probe.sub(DiagnosticArray, '/diagnostics', STATE_QOS)
+    _ready(probe, cmd, 2, strokes_raw)
+    sent = [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.25], [0.0, 0.0, 0.0]]
+    for a in sent:
+        cmd.publish(Float64MultiArray(data=a))
+        probe.spin_for(0.15)
+    probe.wait_for(lambda: diag and int(diag_values(diag[-1])['commands_solved']) >= len(sent),
+                   what='the commands solved')
+    probe.spin_for(0.4)
+    assert procs.stop(rec, sig) == 0, procs.log(rec)
+
+    # complete: summary and footer present, profile ros2
+    with open(out, 'rb') as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == 'ros2'
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+        for ch in summary.channels.values():
+            sc = summary.schemas[ch.schema_id]
+            assert ch.message_encoding == 'cdr' and sc.encoding == 'ros2msg'
+            blocks = parse_definition(sc.data.decode())
+            pkg, _, name = sc.name.split('/')
+            assert blocks[''] == find_msg_file(pkg, name).read_text()
+            offered = parse_offered_qos_yaml(ch.metadata['offered_qos_profiles'])
+            assert offered, f'{ch.topic}: no offered QoS'
+    s = summarize(out)
+    assert s.complete
+
+    msgs = list(iter_messages(out))
+    decoded = {}
+    for m in msgs:
+        decoded.setdefault(m.topic, []).append(deserialize_message(m.data, message_class(m.type)))
+        assert m.publish_time_ns <= m.log_time_ns + 10**6
+    # every command in, decoded equal, in order
+    assert [list(d.data) for d in decoded['/dea_twin/activation']] == sent
+    # every recorded state is one the probe also received, byte for byte
+    recorded = [m.data for m in msgs if m.topic == '/dea_twin/strokes']
+    received = set(strokes_raw)
+    assert recorded and all(r in received for r in recorded)
+    assert len(recorded) >= 0.8 * len([1 for _ in strokes_raw]) - 10
+    for topic in ('/dea_twin/spacer_poses', '/dea_twin/joint_states', '/dea_twin/capacitance',
+                  '/dea_twin/markers', '/diagnostics'):
+        assert decoded.get(topic), f'{topic} not recorded'
+
+
+def test_kill_9_loses_at_most_the_open_chunk(procs, probe, tmp_path):
+    procs.twin('-p', 'publish_rate:=50.0')
+    chunk_s = 0.4
+    rec, out = _start(procs, tmp_path, '--chunk-seconds', str(chunk_s), name='rec9')
+    cmd = probe.pub(Float64MultiArray, '/dea_twin/activation', COMMAND_QOS)
+    strokes = probe.sub(Float64MultiArray, '/dea_twin/strokes', STATE_QOS)
+    _ready(probe, cmd, 2, strokes)
+    probe.spin_for(2.0)
+    t_kill = time.time_ns()
+    rec.kill()
+    rec.wait()
+    s = summarize(out)
+    assert not s.complete and 'cut short' in s.note
+    assert s.chunk_count >= 3
+    # everything logged up to one chunk (plus scheduling slack) before the kill is there
+    assert (t_kill - s.end_ns) / 1e9 <= chunk_s + 0.3, (t_kill - s.end_ns) / 1e9
+    msgs = list(iter_messages(out))
+    assert len(msgs) == s.message_count
+    for m in msgs:
+        deserialize_message(m.data, message_class(m.type))
+    rate = sum(1 for m in msgs if m.topic == '/dea_twin/strokes') / s.duration_s
+    assert rate > 25, f'{rate:.1f} Hz of strokes recovered, the twin published 50 Hz'
+    r = subprocess.run([sys.executable, '-m', 'dea_twin.cli', 'inspect', str(out), '--json'],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d['complete'] is False and d['message_count'] == s.message_count
+
+
+def test_plot_from_a_recording(procs, probe, tmp_path):
+    procs.twin()
+    rec, out = _start(procs, tmp_path, name='recplot')
+    cmd = probe.pub(Float64MultiArray, '/dea_twin/voltage', COMMAND_QOS)
+    strokes = probe.sub(Float64MultiArray, '/dea_twin/strokes', STATE_QOS)
+    _ready(probe, cmd, 2, strokes)
+    for v in (1000.0, 3000.0, 0.0):
+        cmd.publish(Float64MultiArray(data=[v, v, v]))
+        probe.spin_for(0.2)
+    assert procs.stop(rec) == 0
+    png = tmp_path / 'plot.png'
+    r = subprocess.run([sys.executable, '-m', 'dea_twin.cli', 'plot', str(out), '-o', str(png)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 10_000
+    from dea_twin.cli.plot import read_series
+    series = read_series(str(out))
+    assert series['voltage'][1].tolist() == [[1000.0] * 3, [3000.0] * 3, [0.0] * 3]
+    assert {'strokes', 'capacitance'} <= set(series)
