@@ -13,10 +13,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 # Commands: RELIABLE so no command is lost on the wire unaccounted (the node does
 # its own newest-wins coalescing, and counts it); VOLATILE so a command published
-# before the node started never actuates it; a deep KEEP_LAST queue only absorbs
-# bursts between two executor wake-ups. A BEST_EFFORT publisher does not match (rclpy
+# before the node started never actuates it; a deep KEEP_LAST queue (1 s of 1 kHz
+# commands) absorbs the stalls of a loaded machine, so DDS never drops a command
+# before the node has counted it. A BEST_EFFORT publisher does not match (rclpy
 # logs "incompatible QoS").
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 
