@@ -1,36 +1,40 @@
-"""Equilibrium solver: a scaled, modified-Cholesky Newton method with a safeguarded line search.
+"""Equilibrium solver: a scaled trust-region Newton method (More-Sorensen steps, banded).
 
-Finds a local minimum of V(q) (MODEL.md eq. 15 plus a positive-definite Hessian).
+Finds a local minimum of V(q) (MODEL.md eq. 15 with a positive-definite Hessian).
 
 Numerics, and why:
 
 * **Scaling.** The raw Hessian mixes N/m (positions) with N m/rad (rotations), and
   the stiffnesses span 1e-2 .. 2e10 N/m. The solver works in dimensionless
-  z = q / s with s = L_ref for positions and s = L_ref / r_i for theta_i (so a
-  rotation is measured as the arc length r theta it sweeps), and V / E_ref with
-  E_ref = k_ref L_ref^2. Then a unit of z is the same displacement everywhere and
-  the diagonal of the scaled Hessian is a stiffness ratio k / k_ref.
-* **Indefinite Hessians.** A cold start from the flat state (b) has compressed
-  bias springs, which are laterally unstable: the Hessian is indefinite there.
-  We factor H + tau I with the smallest tau found by doubling (Nocedal & Wright,
-  Alg. 3.3), so every step is a descent direction. Only an unshifted factor
-  (tau = 0) can certify convergence, which makes the certificate a Cholesky
-  factorisation of the true Hessian at the returned point.
-* **Steps.** Steps are capped at ``max_step`` (in units of L_ref), so a cold start
-  cannot jump past the physical branch (e.g. through a bias anchor).
-* **Line search near the answer.** |V| is large (stiff, compressed bias springs)
-  while the last Newton steps change V by less than its rounding error, so an
-  Armijo test on V alone would reject good steps and stall. When the predicted
-  decrease is below the rounding level of V, a step is judged by the scaled
-  gradient norm instead.
+  z = q / s with s = L_ref for positions and s = L_ref / r_i for theta_i (a
+  rotation measured as the arc length r theta it sweeps), and V / E_ref with
+  E_ref = k_ref L_ref^2 (L_ref, k_ref: the mean l_DE0 and k_DE). A unit of z is then
+  the same displacement everywhere, and the scaled Hessian's entries are
+  stiffness ratios k / k_ref.
+* **Indefinite Hessians.** A cold start meets compressed bias springs (laterally
+  unstable) and compressed membranes (buckling): the Hessian is indefinite there.
+  Each step solves the trust-region subproblem min g.p + p.H.p/2, |p| <= Delta,
+  exactly (More & Sorensen): p = -(H + mu I)^-1 g with mu >= max(0, -lambda_min)
+  found by Newton's method on the secular equation, one banded Cholesky per try,
+  and the eigenvector of lambda_min added in the "hard case". Negative curvature
+  is thus followed with a full-radius step, where a shifted Newton step would creep.
+  The norm is the RMS over taxels of the scaled step, so Delta means the same
+  displacement for any N.
+* **Stiff bias springs** near their free length leave a spacer free on a circle
+  about its anchor; trial points are taken along that arc (Geometry.step), so
+  long steps do not pay k_B for leaving the circle.
+* **Acceptance near the answer.** |V| is large (stiff, compressed bias springs)
+  while the last steps change V by less than its rounding error, so a ratio test
+  on V alone would reject good steps and stall. When the predicted decrease is
+  below the rounding level of V, a step is judged by the scaled gradient norm.
 * **Convergence** is judged by the Newton correction itself, ||dz||_inf <= tol,
-  computed with the unshifted Hessian. The correction estimates the distance to
-  the minimum, in units of L_ref; a gradient norm would not, since soft modes let
-  a small residual hide a large displacement error.
-* **Saddles.** A stationary point whose Hessian is indefinite (a symmetric saddle)
-  is left along the eigenvector of the lowest eigenvalue, a bounded number of
-  times; if that fails the result says so (``stable`` False), it is never
-  reported as a minimum.
+  computed with an unshifted Cholesky factor of the true Hessian at the returned
+  point: the correction estimates the distance to the minimum (in units of
+  L_ref), where a gradient norm would not (soft modes let a small residual hide a
+  large displacement error), and the factor certifies positive definiteness.
+* **Saddles.** At a stationary point with an indefinite Hessian the subproblem's
+  solution is the eigenvector step, so the iteration leaves it; a state whose
+  Hessian stays indefinite is reported (``stable`` False), never as a minimum.
 
 The Hessian is banded (half-bandwidth 10 in the taxel-major layout), so one
 iteration costs O(N) time and memory.
@@ -42,7 +46,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded, eig_banded, eigvals_banded
+from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
 from .energy import Energy
 from .geometry import BANDWIDTH, BLOCK, Q_TH
@@ -50,24 +54,22 @@ from .geometry import BANDWIDTH, BLOCK, Q_TH
 # Status codes of SolveResult.status.
 CONVERGED = 0
 MAX_ITERATIONS = 1
-LINE_SEARCH_FAILED = 2
+STEP_TOO_SMALL = 2
 SADDLE = 3
 NOT_FINITE = 4
 
 MESSAGES = {
     CONVERGED: 'converged to a verified minimum',
     MAX_ITERATIONS: 'iteration limit reached before convergence',
-    LINE_SEARCH_FAILED: 'line search found no acceptable step',
-    SADDLE: 'stationary point is a saddle (Hessian indefinite); escape failed',
+    STEP_TOO_SMALL: 'trust region collapsed: no step decreases the energy',
+    SADDLE: 'stationary point is a saddle (Hessian indefinite)',
     NOT_FINITE: 'energy or its derivatives are not finite at the start point',
 }
 
 _EPS = np.finfo(float).eps
-_ARMIJO = 1e-4
-_MAX_HALVINGS = 40
-_MAX_ESCAPES = 5
-THETA_STEP = 0.5        # rad, the largest spacer rotation in one step
+_ETA = 1e-4             # smallest actual / predicted decrease that accepts a step
 _RADIUS_GROWTH = 16.0   # the trust radius may grow to this many max_step
+_MIN_RADIUS = 1e-10     # a trust radius below this (units of L_ref) has collapsed
 
 
 @dataclass
@@ -78,7 +80,7 @@ class SolveResult:
     certificate below was computed. ``converged``: a stationary point to ``tol``;
     ``stable``: the Hessian there is positive definite (Cholesky of the unshifted
     scaled Hessian succeeded). A physical equilibrium needs both (``ok``).
-    residual: largest force [N] in ``x`` (torques counted as torque / r_i).
+    residual: largest force [N] at ``x`` (torques counted as torque / r_i).
     error_estimate: largest Newton correction at ``x`` [m] (rotations as r_i theta).
     """
 
@@ -93,7 +95,6 @@ class SolveResult:
     energy: float
     evaluations: int
     solve_time: float
-    escapes: int = 0
     hessian: np.ndarray | None = field(default=None, repr=False)   # scaled band at x
     stiffness_scale: float = field(default=1.0, repr=False)
 
@@ -103,12 +104,38 @@ class SolveResult:
         return self.converged and self.stable
 
     def smallest_eigenvalue(self) -> float:
-        """Lowest eigenvalue of the scaled Hessian at x, in N/m (computed on demand, O(N))."""
+        """Lowest eigenvalue of the scaled Hessian at x, in N/m (computed on demand).
+
+        Dense LAPACK up to n = 600; above, ARPACK in shift-invert mode about a
+        Gershgorin lower bound, with banded Cholesky solves: O(N) per iteration.
+        """
         if self.hessian is None:
             return float('nan')
-        w = eigvals_banded(self.hessian, lower=False, select='i', select_range=(0, 0),
-                           check_finite=False)
-        return float(w[0]) * self.stiffness_scale
+        return lowest_eigenvalue(self.hessian) * self.stiffness_scale
+
+
+def lowest_eigenvalue(band: np.ndarray) -> float:
+    """Smallest eigenvalue of a symmetric matrix in upper band storage."""
+    from .energy import band_to_dense
+    n = band.shape[1]
+    if n <= 600:
+        return float(np.linalg.eigvalsh(band_to_dense(band))[0])
+    from scipy.sparse.linalg import LinearOperator, eigsh
+    u = band.shape[0] - 1
+    off = np.zeros(n)
+    for d in range(1, min(u, n - 1) + 1):
+        a = np.abs(band[u - d, d:])
+        off[:-d] += a
+        off[d:] += a
+    sigma = float(np.min(band[u] - off)) - 1e-6 * max(1.0, float(np.max(np.abs(band[u]))))
+    R = _try_cholesky(band, -sigma)
+    A = LinearOperator((n, n), matvec=lambda x: band_matvec(band, np.ravel(x)), dtype=float)
+    inv = LinearOperator((n, n), matvec=lambda x: cho_solve_banded((R, False), np.ravel(x),
+                                                                    check_finite=False),
+                         dtype=float)
+    w = eigsh(A, k=1, sigma=sigma, OPinv=inv, which='LM', return_eigenvectors=False,
+              v0=np.ones(n))
+    return float(w[0])
 
 
 class Scaling:
@@ -123,11 +150,8 @@ class Scaling:
         s = np.full(n, self.length)
         s[Q_TH::BLOCK] = self.length / scene.spacer_radius
         self.s = s
-        # A step turns no spacer by more than THETA_STEP rad, whatever the trust
-        # radius: far from the answer the soft rotation mode makes Newton steps of
-        # several turns, and a spacer flipped by pi is another (unphysical) minimum.
-        self.theta_limit = np.full(n, np.inf)
-        self.theta_limit[Q_TH::BLOCK] = THETA_STEP * scene.spacer_radius / self.length
+        # Trust-region norm: RMS over taxels, so a radius means one displacement for any N.
+        self.norm_scale = 1.0 / np.sqrt(scene.n)
         # band_scale[u + i - j, j] = s_i s_j / E_ref, zero outside the matrix.
         u = BANDWIDTH
         self.band_scale = np.zeros((u + 1, n))
@@ -142,26 +166,109 @@ class Scaling:
         return float(np.max(np.abs(gz), initial=0.0)) * self.stiffness * self.length
 
 
-def modified_cholesky(band: np.ndarray):
-    """Cholesky factor of band + tau I with the smallest tau >= 0 found by doubling.
+def band_matvec(band: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """H x for a symmetric H in LAPACK upper band storage (u + 1, n)."""
+    u, n = band.shape[0] - 1, band.shape[1]
+    y = band[u] * x
+    for d in range(1, min(u, n - 1) + 1):
+        a = band[u - d, d:]
+        y[:-d] += a * x[d:]
+        y[d:] += a * x[:-d]
+    return y
 
-    Returns (factor, tau). tau == 0 means the matrix itself is positive definite.
-    """
+
+def _try_cholesky(band: np.ndarray, shift: float = 0.0):
+    """Upper banded Cholesky factor of band + shift I, or None when not positive definite."""
+    if shift:
+        band = band.copy()
+        band[-1] += shift
     try:
-        return cholesky_banded(band, lower=False, check_finite=False), 0.0
+        return cholesky_banded(band, lower=False, check_finite=False)
     except LinAlgError:
-        pass
-    diag = band[-1]
-    beta = 1e-3 * max(1.0, float(np.max(np.abs(diag))) * 1e-6)
-    tau = max(beta, beta - float(np.min(diag)))
-    shifted = band.copy()
-    for _ in range(200):
-        shifted[-1] = diag + tau
-        try:
-            return cholesky_banded(shifted, lower=False, check_finite=False), tau
-        except LinAlgError:
-            tau *= 2.0
-    raise LinAlgError('no positive shift made the Hessian factorisable')
+        return None
+
+
+def _positive_shift(Hz: np.ndarray):
+    """(lo, mu, factor): H + mu I is positive definite, H + lo I is not; mu <= 2 lo + tiny.
+
+    Found by doubling, then bisection, one banded Cholesky per try, O(N) each: lo
+    is a lower bound on -lambda_min, mu an upper bound. (LAPACK's banded
+    eigensolvers reduce to tridiagonal form with an O(n^2) transform, too slow
+    for large N.)
+    """
+    scale = max(1.0, float(np.max(np.abs(Hz[-1]))))
+    lo, mu = 0.0, 1e-10 * scale
+    R = _try_cholesky(Hz, mu)
+    while R is None:
+        lo, mu = mu, 4.0 * mu
+        R = _try_cholesky(Hz, mu)
+    for _ in range(8):                       # tighten to a few per cent of -lambda_min
+        if mu - lo <= 0.02 * mu:
+            break
+        mid = 0.5 * (lo + mu)
+        R_mid = _try_cholesky(Hz, mid)
+        if R_mid is None:
+            lo = mid
+        else:
+            mu, R = mid, R_mid
+    return lo, mu, R
+
+
+def _lowest_mode(R: np.ndarray, n: int, iterations: int = 6) -> np.ndarray:
+    """Unit eigenvector of the lowest eigenvalue of H, by inverse iteration on R^T R = H + mu I.
+
+    With mu just above -lambda_min the iteration converges in a few O(N) solves.
+    """
+    x = np.random.default_rng(12345).standard_normal(n)
+    for _ in range(iterations):
+        x = cho_solve_banded((R, False), x, check_finite=False)
+        x /= np.linalg.norm(x)
+    return x
+
+
+def trust_region_step(Hz: np.ndarray, gz: np.ndarray, radius: float, norm_scale: float,
+                      factor=None) -> np.ndarray:
+    """Solve min g.p + p.H.p / 2 subject to norm_scale |p|_2 <= radius (More-Sorensen).
+
+    factor: the Cholesky factor of H when H is positive definite, else None.
+    The subproblem is solved to 10 % in the radius, which is all a trust-region
+    method needs.
+    """
+    delta = radius / norm_scale              # the radius in the plain 2-norm
+    if factor is not None:
+        p = cho_solve_banded((factor, False), -gz, check_finite=False)
+        if np.linalg.norm(p) <= delta:
+            return p
+        lo, mu, R = 0.0, 0.0, factor
+    else:
+        lo, mu, R = _positive_shift(Hz)
+    mu_floor = mu if factor is None else 0.0
+    for _ in range(50):
+        p = cho_solve_banded((R, False), -gz, check_finite=False)
+        pn = float(np.linalg.norm(p))
+        if abs(pn - delta) <= 0.1 * delta or (pn < delta and mu == 0.0):
+            return p
+        if pn < delta and mu <= mu_floor:
+            break                            # hard case: the radius is out of reach
+        w = cho_solve_banded((R, False), p, check_finite=False)
+        # Newton on 1/|p(mu)| - 1/delta = 0 (More & Sorensen 1983, eq. 3.5); it
+        # approaches from above, so it never needs a shift below the floor.
+        mu_new = max(mu + (pn * pn / float(p @ w)) * (pn - delta) / delta, mu_floor)
+        R_new = _try_cholesky(Hz, mu_new) if mu_new > 0 else factor
+        if R_new is None:
+            mu_floor = mu_new = 0.5 * (mu_new + mu)
+            R_new = _try_cholesky(Hz, mu_new)
+            if R_new is None:
+                break
+        mu, R = mu_new, R_new
+    if factor is not None:
+        return p * (delta / pn)
+    # Hard case: add the lowest mode, with the sign that descends, to reach |p| = delta.
+    v = _lowest_mode(R, gz.size)
+    pv, pp = float(p @ v), float(p @ p)
+    root = np.sqrt(pv * pv + max(delta * delta - pp, 0.0))
+    tau = -pv - root if gz @ v > 0 else -pv + root
+    return p + tau * v
 
 
 def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: int = 100,
@@ -169,7 +276,8 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
     """Find a local minimum of ``energy`` from ``q0`` (n,). See the module docstring.
 
     tol: largest scaled Newton correction at convergence (units of L_ref).
-    max_step: largest scaled step (units of L_ref).
+    max_step: initial trust radius, RMS per taxel (units of L_ref); it may grow
+    to 16 max_step.
     """
     if not (tol > 0 and max_iter >= 1 and max_step > 0):
         raise ValueError(f'tol={tol!r}, max_iter={max_iter!r}, max_step={max_step!r} must be > 0')
@@ -178,143 +286,60 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
     q = np.array(q0, dtype=float)
     if q.shape != (energy.n,):
         raise ValueError(f'q0 has shape {q.shape}, expected ({energy.n},)')
-    evaluations = escapes = iterations = 0
-    status = MAX_ITERATIONS
-    stable = False
-    pz_norm = float('inf')
+    evaluations = iterations = 0
     radius = max_step
+    pz_norm = float('inf')
+    V, g, band = energy.evaluate(q)
+    evaluations += 1
     while True:
-        V, g, band = energy.evaluate(q)
-        evaluations += 1
         if not (np.isfinite(V) and np.all(np.isfinite(g)) and np.all(np.isfinite(band))):
             status, Hz, gz, stable = NOT_FINITE, None, None, False
             break
         Hz = band * sc.band_scale
         gz = sc.gradient(g)
-        factor, tau = modified_cholesky(Hz)
-        stable = tau == 0.0
-        pz = cho_solve_banded((factor, False), -gz, check_finite=False)
-        pz_norm = float(np.max(np.abs(pz)))
-        escape = False
-        if pz_norm <= tol:
-            if stable:
+        factor = _try_cholesky(Hz)
+        stable = factor is not None
+        if stable:
+            newton = cho_solve_banded((factor, False), -gz, check_finite=False)
+            pz_norm = float(np.max(np.abs(newton)))
+            if pz_norm <= tol:
                 status = CONVERGED
                 break
-            # Stationary but indefinite: leave along the lowest-curvature direction.
-            if escapes >= _MAX_ESCAPES:
-                status = SADDLE
-                break
-            escapes += 1
-            escape = True
-            _, v = eig_banded(Hz, lower=False, select='i', select_range=(0, 0),
-                              check_finite=False)
-            pz = v[:, 0] * (0.5 * max_step / float(np.max(np.abs(v[:, 0]))))
-            if gz @ pz > 0:
-                pz = -pz
         if iterations >= max_iter:
             status = MAX_ITERATIONS
             break
-        iterations += 1
-        limit = np.minimum(radius, sc.theta_limit)
-        restricted = not escape and float(np.max(np.abs(pz) / limit)) > 1.0
-        if restricted:
-            pz, mu = _restricted_step(Hz, gz, tau, limit)
-        q_new, V_new, alpha, evals = _line_search(energy, sc, q, V, g, gz, pz, escape)
-        evaluations += evals
-        if q_new is None:
-            status = LINE_SEARCH_FAILED
+        if radius < _MIN_RADIUS:
+            status = STEP_TOO_SMALL if stable else SADDLE
             break
-        if restricted:
-            # Trust-radius update from the quadratic model of the shifted step,
-            # (H + mu I) p = -g: predicted decrease -g.p/2 + mu |p|^2/2.
-            predicted = 0.5 * float(-(gz @ pz) + mu * (pz @ pz))
-            rho = (V - V_new) / sc.energy / predicted if alpha == 1.0 else 0.0
-            if rho > 0.75:
-                radius = min(2.0 * radius, _RADIUS_GROWTH * max_step)
-            elif rho < 0.25:
-                radius = max(0.5 * alpha * float(np.max(np.abs(pz))), 1e-3 * max_step)
-        q = q_new
-    # A saddle is stationary (converged) but never stable; everything below was
-    # evaluated at the returned x.
+        iterations += 1
+        pz = trust_region_step(Hz, gz, radius, sc.norm_scale, factor)
+        step = sc.norm_scale * float(np.linalg.norm(pz))
+        predicted = -float(gz @ pz + 0.5 * pz @ band_matvec(Hz, pz))
+        q_try = energy.geometry.step(q, sc.s * pz)
+        V_try, g_try, band_try = energy.evaluate(q_try)
+        evaluations += 1
+        noise = 1e3 * _EPS * (abs(V) + sc.energy) / sc.energy
+        actual = (V - V_try) / sc.energy
+        if not np.isfinite(V_try):
+            accept, rho = False, -1.0
+        elif predicted > noise:
+            rho = actual / predicted
+            accept = rho > _ETA
+        else:
+            # Below V's rounding: judge by the gradient, V not rising past its rounding.
+            rho = 1.0
+            accept = (actual > -10 * noise and np.all(np.isfinite(g_try)) and
+                      np.max(np.abs(sc.gradient(g_try))) < np.max(np.abs(gz)))
+        if rho < 0.25 or not accept:
+            radius = 0.25 * min(radius, step)
+        elif rho > 0.75 and step > 0.8 * radius:
+            radius = min(2.0 * radius, _RADIUS_GROWTH * max_step)
+        if accept:
+            q, V, g, band = q_try, V_try, g_try, band_try
     converged = status in (CONVERGED, SADDLE)
     return SolveResult(
         x=q, converged=converged, stable=bool(stable and status != SADDLE), status=status,
         message=MESSAGES[status], iterations=iterations,
         residual=sc.force(gz) if gz is not None else float('nan'),
         error_estimate=pz_norm * sc.length, energy=V, evaluations=evaluations,
-        solve_time=time.perf_counter() - t0, escapes=escapes,
-        hessian=Hz, stiffness_scale=sc.stiffness)
-
-
-def _restricted_step(Hz: np.ndarray, gz: np.ndarray, tau: float, limit: np.ndarray):
-    """A Levenberg-Marquardt step p = -(H + mu I)^-1 g with max |p| / limit in [1/2, 1].
-
-    Returns (p, mu).
-
-    Cutting a long Newton step back along its own direction is slow when the
-    Hessian has a soft mode (a free spacer rotation makes the Newton step huge in
-    theta and tiny elsewhere). Raising the shift mu instead damps the softest
-    modes first, the trust-region step. mu is found by bisection on log(mu),
-    one banded Cholesky per trial.
-    """
-    scale = float(np.max(np.abs(Hz[-1])))
-    lo, hi = max(tau, 1e-12 * scale), None
-    mu = max(2.0 * lo, 1e-6 * scale)
-    shifted = Hz.copy()
-    p = None
-    for _ in range(60):
-        shifted[-1] = Hz[-1] + mu
-        try:
-            factor = cholesky_banded(shifted, lower=False, check_finite=False)
-        except LinAlgError:
-            lo, mu = mu, mu * 4.0 if hi is None else np.sqrt(mu * hi)
-            continue
-        p = cho_solve_banded((factor, False), -gz, check_finite=False)
-        norm = float(np.max(np.abs(p) / limit))
-        if norm > 1.0:
-            lo = mu
-        elif norm < 0.5:
-            hi = mu
-        else:
-            break
-        mu = mu * 4.0 if hi is None else np.sqrt(lo * hi)
-    norm = float(np.max(np.abs(p) / limit))
-    if norm > 1.0:
-        p = p / norm
-    return p, mu
-
-
-def _line_search(energy: Energy, sc: Scaling, q, V0, g0, gz0, pz, escape):
-    """Backtracking from the full step q + s * pz.
-
-    Returns (accepted q or None, its V, the step fraction alpha, evaluations).
-
-    A step is accepted by Armijo on V while the predicted change of V is above the
-    rounding level of V; below it, by a decrease of the scaled gradient norm (with
-    V not rising past its rounding level). An escape step from a saddle, where the
-    slope is zero, is accepted by a decrease of V alone.
-    """
-    dq = sc.s * pz
-    slope = float(g0 @ dq)
-    noise = 1e3 * _EPS * (abs(V0) + sc.energy)
-    gnorm0 = float(np.max(np.abs(gz0)))
-    alpha = 1.0
-    evals = 0
-    for _ in range(_MAX_HALVINGS):
-        q1 = energy.geometry.step(q, alpha * dq)
-        V1 = energy.value(q1)
-        evals += 1
-        if np.isfinite(V1):
-            if escape:
-                if V1 < V0 - noise:
-                    return q1, V1, alpha, evals
-            elif abs(alpha * slope) >= noise:
-                if V1 <= V0 + _ARMIJO * alpha * slope:
-                    return q1, V1, alpha, evals
-            elif V1 <= V0 + 10 * noise:
-                g1 = energy.gradient(q1)
-                evals += 1
-                if np.all(np.isfinite(g1)) and float(np.max(np.abs(sc.gradient(g1)))) < gnorm0:
-                    return q1, V1, alpha, evals
-        alpha *= 0.5
-    return None, V0, 0.0, evals
+        solve_time=time.perf_counter() - t0, hessian=Hz, stiffness_scale=sc.stiffness)

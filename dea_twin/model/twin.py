@@ -26,6 +26,10 @@ from .scene import Scene
 from .sensing import capacitance
 from .solver import SolveResult, minimize
 
+# Iteration budget of one load step of the cold start: a step that passes a fold
+# (a long array tipping over) travels far, unlike a warm update.
+COLD_START_ITERATIONS = 1000
+
 
 @dataclass(frozen=True)
 class State:
@@ -195,7 +199,8 @@ class Twin:
         while lam < 1.0:
             trial = min(1.0, lam + dlam)
             energy = Energy(self.geometry, k_de, bias_free_length=d_b + trial * (d_c - d_b))
-            result = self._minimize(energy, q)
+            result = self._minimize(energy, q, max(self.scene.max_iterations,
+                                                   COLD_START_ITERATIONS))
             if result.ok:
                 q, lam, dlam = result.x, trial, min(2.0 * dlam, 0.5)
             elif dlam > 1.0 / 64:
@@ -204,9 +209,9 @@ class Twin:
                 break
         return result
 
-    def _minimize(self, energy: Energy, q0: np.ndarray) -> SolveResult:
+    def _minimize(self, energy: Energy, q0: np.ndarray, max_iter: int | None = None) -> SolveResult:
         return minimize(energy, q0, tol=self.scene.solver_tolerance,
-                        max_iter=self.scene.max_iterations, max_step=self.max_step)
+                        max_iter=max_iter or self.scene.max_iterations, max_step=self.max_step)
 
     def _state(self, result: SolveResult, activation, voltage, reference_y) -> State:
         """A State from a solve; strokes are measured from ``reference_y`` (N,) [m]."""
