@@ -127,7 +127,7 @@ def _broadcast(key: Key, value: Any, n: int) -> np.ndarray | float:
     return np.full(size, _check_number(key, value))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scene:
     """A validated DEA-array scene. Arrays are per taxel, shape (N,), or per junction, (N-1,).
 
@@ -182,6 +182,16 @@ class Scene:
             if isinstance(v, np.ndarray):
                 v.setflags(write=False)
         return cls(n=n, params=MappingProxyType(full), source=source, **values)
+
+    def __eq__(self, other: object) -> bool:
+        """Equal when every validated value is (the file and the spelling do not count)."""
+        if not isinstance(other, Scene):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, k.name if k.name != 'taxels' else 'n'),
+                                  getattr(other, k.name if k.name != 'taxels' else 'n'))
+                   for k in KEYS)
+
+    __hash__ = None
 
     def replace(self, **overrides: Any) -> 'Scene':
         """A new scene with some keys changed, re-validated (``taxels`` re-broadcasts)."""
