@@ -15,6 +15,8 @@ CASES = {
     'frame_and_gravity': {'frame_stiffness': 3e4, 'gravity': 9.81},
     'no_gravity': {'gravity': 0.0},
     'varied': {'bias_stiffness': 1e4, 'spacer_mass': 0.05, 'frame_stiffness': 50.0},
+    'tension_only_slack': {'membrane_model': 'tension_only', 'prestretch': -0.004},
+    'bistable': {'bias_model': 'bistable', 'bistable_gap': 0.003, 'bias_stiffness': 1e5},
 }
 
 

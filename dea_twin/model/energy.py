@@ -2,7 +2,7 @@
 
 V = V_RF + V_DE + V_S + V_B + V_F, in J, q in m and rad.
 
-Five kinds of two-point spring make up the elastic part, each taxel having
+Five kinds of two-point element make up the elastic part, each taxel having
 
     S_i1:  A_i -> B_i   k_S,i,   rest l_S0,i      (V_S)
     DE_i1: B_i -> C_i   k_DE,i1, rest l_DE0,i     (V_DE)
@@ -10,8 +10,10 @@ Five kinds of two-point spring make up the elastic part, each taxel having
     S_i2:  E_i -> F_i   k_S,i,   rest l_S0,i      (V_S)
     B_i:   H_i -> G_i   k_B,i,   rest d_i0        (V_B)
 
-all of the form 1/2 k (|u| - l0)^2 on a separation u. They are evaluated in one
-batch over taxels and kinds. The frame springs V_F = 1/2 k_F |F_i - H_F,i|^2 are
+all of the form 1/2 k (|u| - l0)^2 on a separation u in the paper; a scene may
+choose a tension-only membrane or a bistable bias law instead (any energy
+phi(|u|), see :func:`pair_kernel`). They are evaluated in one batch over taxels
+and kinds. The frame springs V_F = 1/2 k_F |F_i - H_F,i|^2 are
 assembled only when some k_F > 0, and the gravity terms (V_RF and the mass terms
 of V_DE, V_S) only when g > 0; gravity is linear in q, so it is one constant
 gradient and adds nothing to the Hessian.
@@ -48,28 +50,53 @@ _J0 = _jacobian_template()
 _EYE = np.eye(2)
 
 
-def spring_kernel(u: np.ndarray, k: np.ndarray, l0: np.ndarray, order: int = 2):
-    """Energy, force and stiffness of springs 1/2 k (|u| - l0)^2, batched over leading axes.
-
-    u: (..., 2) separations [m]; k: (...) [N/m]; l0: (...) [m].
-    Returns E (...) [J], and for order >= 1 f = dE/du (..., 2) [N], and for
-    order 2 K = d2E/du2 (..., 2, 2) [N/m] = k [(l0/l) e e^T + (1 - l0/l) I],
-    with e = u/l. The transverse part k (1 - l0/l) is the tension over the
-    length: negative for a compressed spring (its lateral instability).
-    """
-    l = np.hypot(u[..., 0], u[..., 1])
+def linear_law(l, k, l0):
+    """phi = 1/2 k (l - l0)^2 and its first two l-derivatives (the paper's springs)."""
     stretch = l - l0
-    E = 0.5 * k * stretch**2
-    if order == 0:
-        return E, None, None
+    return 0.5 * k * stretch**2, k * stretch, k
+
+
+def tension_only_law(l, k, l0):
+    """A membrane that carries tension only: phi = 1/2 k max(l - l0, 0)^2.
+
+    A slack membrane wrinkles instead of buckling as a strut. phi is C^1 with a
+    jump of phi'' at l = l0 (0 below, k above); the trust region handles the kink,
+    and the Hessian there takes the one-sided value of the side l lies on.
+    """
+    taut = l > l0
+    stretch = np.where(taut, l - l0, 0.0)
+    return 0.5 * k * stretch**2, k * stretch, np.where(taut, k, 0.0)
+
+
+def bistable_law(l, k, lc, gap):
+    """A double-well bias element: phi = a ((l - lc)^2 - gap^2)^2 with a = k / (8 gap^2).
+
+    Stable lengths lc -/+ gap, where phi'' = k; between them a negative-stiffness
+    region (phi''(lc) = -k/2), the barrier k gap^2 / 8. [J, N, N/m]
+    """
+    x = l - lc
+    a = k / (8.0 * gap**2)
+    w = x * x - gap * gap
+    return a * w * w, 4.0 * a * x * w, a * (12.0 * x * x - 4.0 * gap * gap)
+
+
+def pair_kernel(u: np.ndarray, phi: np.ndarray, dphi: np.ndarray, ddphi: np.ndarray, l, order=2):
+    """Force and stiffness of two-point elements with energy phi(|u|), batched.
+
+    u: (..., 2) separations [m]; phi, dphi, ddphi: the energy [J] and its first two
+    derivatives in l = |u| [N, N/m]. Returns f = dE/du (..., 2) [N] and, for order
+    2, K = d2E/du2 = phi'' e e^T + (phi' / l) (I - e e^T) (..., 2, 2) [N/m], with
+    e = u / l. The transverse part phi'/l is the tension over the length: negative
+    for a compressed spring (its lateral instability).
+    """
     e = u / l[..., None]
-    f = (k * stretch)[..., None] * e
+    f = dphi[..., None] * e
     if order == 1:
-        return E, f, None
-    ratio = l0 / l
-    K = k[..., None, None] * (ratio[..., None, None] * e[..., :, None] * e[..., None, :]
-                              + (1.0 - ratio)[..., None, None] * _EYE)
-    return E, f, K
+        return f, None
+    t = dphi / l
+    K = ((ddphi - t)[..., None, None] * e[..., :, None] * e[..., None, :]
+         + t[..., None, None] * _EYE)
+    return f, K
 
 
 class Energy:
@@ -95,6 +122,9 @@ class Energy:
                                    s.bias_free_length if bias_free_length is None
                                    else bias_free_length])
         self.r = s.spacer_radius
+        self.tension_only = s.membrane_model == 'tension_only'
+        self.bistable = s.bias_model == 'bistable'
+        self.gap = s.bistable_gap
         # Frame springs of the junctions, padded with 0 for taxel N (clamped F_N).
         self.k_frame = np.concatenate([s.frame_stiffness, [0.0]]) if np.any(
             s.frame_stiffness > 0) else None
@@ -126,6 +156,17 @@ class Energy:
         return np.bincount(self.layout.grad_index, weights=g_local[self.layout.free],
                            minlength=self.n)
 
+    def _laws(self, l: np.ndarray):
+        """(N, 5) energy phi and its l-derivatives of every two-point element."""
+        law = tension_only_law if self.tension_only else linear_law
+        phi, dphi, ddphi = (np.broadcast_to(a, l.shape).copy() for a in law(l, self.k, self.l0))
+        if self.bistable:
+            b = bistable_law(l[:, 4], self.k[:, 4], self.l0[:, 4], self.gap)
+            phi[:, 4], dphi[:, 4], ddphi[:, 4] = b
+        elif self.tension_only:      # the bias spring stays a two-sided spring
+            phi[:, 4], dphi[:, 4], ddphi[:, 4] = linear_law(l[:, 4], self.k[:, 4], self.l0[:, 4])
+        return phi, dphi, ddphi
+
     def _separations(self, X: np.ndarray):
         """(N, 5, 2) spring separations u, and (N, 2) c(theta) = (cos, sin)."""
         th = X[:, TH]
@@ -144,8 +185,9 @@ class Energy:
         """
         X = self.geometry.local(q)
         u, c = self._separations(X)
-        E, f, K = spring_kernel(u, self.k, self.l0, order)
-        V = float(np.sum(E))
+        l = np.hypot(u[..., 0], u[..., 1])
+        phi, dphi, ddphi = self._laws(l)
+        V = float(np.sum(phi))
         if self.k_frame is not None:
             dF = X[:, [FX, FY]] - np.vstack([self.geometry.frame_anchor, [[0.0, 0.0]]])
             V += 0.5 * float(np.sum(self.k_frame * np.sum(dF**2, axis=1)))
@@ -153,6 +195,7 @@ class Energy:
             V += float(self.gravity_gradient @ q)
         if order == 0:
             return V, None, None
+        f, K = pair_kernel(u, phi, dphi, ddphi, l, order)
 
         # du/dtheta of both DE springs is r (sin, -cos); d2u/dtheta2 is r (cos, sin).
         J = np.broadcast_to(_J0, (X.shape[0],) + _J0.shape).copy()

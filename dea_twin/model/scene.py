@@ -45,10 +45,11 @@ class Key:
     name: str
     default: Any
     shape: str
-    rule: str          # 'count', 'positive', 'nonnegative', 'finite', 'fraction'
+    rule: str          # 'count', 'positive', 'nonnegative', 'finite', 'fraction', 'choice'
     unit: str
     description: str
     live: bool = False  # may change while the node runs (re-solves, no re-meshing)
+    choices: tuple[str, ...] = ()   # the allowed words of a 'choice' key
 
 
 # The contract of MODEL.md section 9, with the paper's nominal values (section 6),
@@ -82,6 +83,16 @@ KEYS: tuple[Key, ...] = (
     Key('relative_permittivity', 2.8, GLOBAL, 'positive', '', 'relative permittivity eps_r',
         live=True),
     Key('de_thickness', 5.0e-5, TAXEL, 'positive', 'm', 'DE rest thickness z0', live=True),
+    # Constitutive laws beyond the paper (docs/HARD_CASES.md).
+    Key('membrane_model', 'linear', GLOBAL, 'choice', '',
+        "membrane segments: 'linear' springs (the paper) or 'tension_only' (a slack "
+        'membrane wrinkles instead of carrying compression)', choices=('linear', 'tension_only')),
+    Key('bias_model', 'linear', GLOBAL, 'choice', '',
+        "bias element: 'linear' spring (the paper) or 'bistable' (double well, stable "
+        'lengths d_i0 -/+ bistable_gap, stiffness k_B in the wells, -k_B/2 between)',
+        choices=('linear', 'bistable')),
+    Key('bistable_gap', 0.002, TAXEL, 'positive', 'm',
+        'half the distance between the two stable lengths of a bistable bias element'),
     # Runtime options (not physics).
     Key('solver_tolerance', 1.0e-10, GLOBAL, 'positive', '',
         'equilibrium tolerance: largest Newton correction, relative to the mean l_DE0', live=True),
@@ -91,9 +102,15 @@ KEYS: tuple[Key, ...] = (
 KEY_BY_NAME: Mapping[str, Key] = MappingProxyType({k.name: k for k in KEYS})
 
 
-def _check_number(key: Key, value: Any, where: str = '') -> float:
-    """Return ``value`` as a float, or raise SceneError naming key, value and rule."""
+def _check_number(key: Key, value: Any, where: str = '') -> Any:
+    """Return ``value`` as a float (a word for a 'choice' key), or raise SceneError
+    naming key, value and rule."""
     label = f"scene key '{key.name}'{where}"
+    if key.rule == 'choice':
+        if value not in key.choices:
+            raise SceneError(f"{label}: value {value!r} must be one of "
+                             f"{', '.join(repr(c) for c in key.choices)}")
+        return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SceneError(f'{label}: value {value!r} is not a number')
     x = float(value)
@@ -155,6 +172,9 @@ class Scene:
     max_voltage: float
     relative_permittivity: float
     de_thickness: np.ndarray
+    membrane_model: str
+    bias_model: str
+    bistable_gap: np.ndarray
     solver_tolerance: float
     max_iterations: int
     publish_rate: float

@@ -22,12 +22,13 @@ _RULE_TEXT = {
     'nonnegative': '>= 0',
     'finite': 'finite',
     'fraction': 'in (0, 1]',
+    'choice': 'one of the listed words',
 }
 
 
 def descriptor(key: Key) -> ParameterDescriptor:
     """The ParameterDescriptor of one scene key."""
-    shape = {GLOBAL: 'one number', TAXEL: 'a number for every taxel or a list of N',
+    shape = {GLOBAL: 'one word' if key.choices else 'one number', TAXEL: 'a number for every taxel or a list of N',
              JUNCTION: 'a number for every junction or a list of N - 1'}[key.shape]
     unit = f' [{key.unit}]' if key.unit else ''
     d = ParameterDescriptor(
@@ -35,6 +36,7 @@ def descriptor(key: Key) -> ParameterDescriptor:
         type=ParameterType.PARAMETER_NOT_SET,
         description=f'{key.description}{unit}',
         additional_constraints=(f'{shape}, each {_RULE_TEXT[key.rule]}'
+                                + (f" ({', '.join(key.choices)})" if key.choices else '')
                                 + ('' if key.live else '; read-only while the node runs')),
         read_only=not key.live,
         dynamic_typing=True,

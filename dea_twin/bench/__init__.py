@@ -1,0 +1,1 @@
+"""Benchmarks: measured, never quoted from memory. ``dea-twin bench`` runs them."""
