@@ -60,7 +60,8 @@ def test_full_drop_activation_is_pull_in():
 
 
 def test_failed_solve_is_flagged_and_state_kept():
-    twin = dea_twin.Twin(dea_twin.load_scene(None, max_iterations=1))
+    # A soft bias spring: full activation moves the spacers far, one step is not enough.
+    twin = dea_twin.Twin(dea_twin.load_scene(None, bias_stiffness=1e3, max_iterations=1))
     before = twin.state
     state = twin.update(activation=[1, 1, 1])
     assert not state.ok and state.status == 1

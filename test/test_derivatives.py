@@ -76,8 +76,10 @@ def test_gravity_term_is_linear_and_dropped_when_g_is_zero():
     with_g = Energy(Geometry(load_scene(None)), np.column_stack([scene.de_stiffness] * 2))
     q = with_g.geometry.q_flat + 1e-3
     # V_grav = c . q exactly: total minus elastic part is linear in q.
-    diff = with_g.value(q) - energy.value(q)
-    assert_allclose(diff, with_g.gravity_gradient @ q, rtol=1e-9)
+    V = with_g.value(q)
+    diff = V - energy.value(q)
+    # The difference of two energies of |V| ~ 1e2 J carries their rounding, ~eps |V|.
+    assert_allclose(diff, with_g.gravity_gradient @ q, rtol=1e-9, atol=1e-13 * abs(V))
     # Every spacer weighs m_RF g plus its two DE halves: sum over G_y of c.
     s = load_scene(None)
     assert_allclose(with_g.gravity_gradient[3::9].sum(),

@@ -16,6 +16,7 @@ from ..model.errors import DeaTwinError
 COMMANDS = {
     'solve': ('solve', 'solve the reference and one commanded state of a scene'),
     'sweep': ('sweep', "run one of the paper's parameter studies (CSV and figure)"),
+    'trace': ('trace', 'follow an equilibrium branch over a parameter, through folds'),
     'run': ('run', 'run the ROS 2 twin node on a scene'),
     'record': ('record', 'record ROS 2 topics to an MCAP file'),
     'inspect': ('inspect', 'summarise an MCAP recording (also a truncated one)'),

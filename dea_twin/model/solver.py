@@ -95,6 +95,7 @@ class SolveResult:
     energy: float
     evaluations: int
     solve_time: float
+    indefinite_steps: int = 0   # iterations that met negative curvature (a fold was crossed)
     hessian: np.ndarray | None = field(default=None, repr=False)   # scaled band at x
     stiffness_scale: float = field(default=1.0, repr=False)
 
@@ -286,7 +287,7 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
     q = np.array(q0, dtype=float)
     if q.shape != (energy.n,):
         raise ValueError(f'q0 has shape {q.shape}, expected ({energy.n},)')
-    evaluations = iterations = 0
+    evaluations = iterations = indefinite = 0
     radius = max_step
     pz_norm = float('inf')
     V, g, band = energy.evaluate(q)
@@ -312,6 +313,7 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
             status = STEP_TOO_SMALL if stable else SADDLE
             break
         iterations += 1
+        indefinite += not stable
         pz = trust_region_step(Hz, gz, radius, sc.norm_scale, factor)
         step = sc.norm_scale * float(np.linalg.norm(pz))
         predicted = -float(gz @ pz + 0.5 * pz @ band_matvec(Hz, pz))
@@ -342,4 +344,5 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
         message=MESSAGES[status], iterations=iterations,
         residual=sc.force(gz) if gz is not None else float('nan'),
         error_estimate=pz_norm * sc.length, energy=V, evaluations=evaluations,
-        solve_time=time.perf_counter() - t0, hessian=Hz, stiffness_scale=sc.stiffness)
+        solve_time=time.perf_counter() - t0, indefinite_steps=indefinite, hessian=Hz,
+        stiffness_scale=sc.stiffness)

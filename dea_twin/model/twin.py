@@ -13,7 +13,7 @@ leaves ``twin.state`` as it was.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -29,6 +29,24 @@ from .solver import SolveResult, minimize
 # Iteration budget of one load step of the cold start: a step that passes a fold
 # (a long array tipping over) travels far, unlike a warm update.
 COLD_START_ITERATIONS = 1000
+# Snap-through confirmation: warm steps of the re-walked command, and how much
+# larger than every other step the jump must be.
+SNAP_SUBSTEPS = 8
+SNAP_RATIO = 5.0
+
+
+@dataclass(frozen=True)
+class SnapThrough:
+    """A jump to another stable branch: the branch the twin was on ended at a fold.
+
+    cause: what changed ('activation [...]', 'voltage [...]' or 'bias_free_length=...').
+    before, after: (N, 2) spacer centres [m]; jump: largest spacer move [m].
+    """
+
+    cause: str
+    before: np.ndarray
+    after: np.ndarray
+    jump: float
 
 
 @dataclass(frozen=True)
@@ -48,6 +66,7 @@ class State:
     points: Points = field(repr=False)
     stroke: np.ndarray
     capacitance: np.ndarray
+    snap: SnapThrough | None = None   # set when reaching this state was a snap-through
 
     @property
     def G(self) -> np.ndarray:
@@ -87,6 +106,7 @@ class Twin:
         self.geometry = Geometry(scene)
         self.reference = self._solve_reference(None)
         self.state = self.reference
+        self.events: list[SnapThrough] = []   # every snap-through, oldest first
 
     # -- commands ---------------------------------------------------------------
     def update(self, activation: Sequence[float] | None = None,
@@ -106,7 +126,55 @@ class Twin:
             if retry.ok:
                 new = retry
         if new.ok:
-            self.state = new
+            a_old = self.state.activation
+
+            def path(t: float, q: np.ndarray) -> State:
+                return self.solve(a_old + t * (a - a_old), q)
+
+            new = self._adopt(new, f'activation {np.round(a, 6).tolist()}' if v is None
+                              else f'voltage {np.round(v, 3).tolist()}', path)
+        return new
+
+    def _adopt(self, new: State, cause: str, path=None) -> State:
+        """Make ``new`` the current state, recording a snap-through if one happened.
+
+        The warm start begins at a verified minimum. If the solve met negative
+        curvature on its way, that minimum may have ceased to exist (its branch
+        ended at a fold) and the state found lies on another branch. ``path(t, q)``,
+        when given, solves the command a fraction t of the way from the old one,
+        warm-started at q: the change is then re-walked in SNAP_SUBSTEPS warm
+        steps, and a snap-through is a step that meets negative curvature and
+        moves the spacers by more than SNAP_RATIO times any other step. The state
+        reached by the walk is the one adopted, as the hardware would get there.
+        Without a path (a scene change) a jump of more than a tenth of l_DE0 that
+        met negative curvature counts.
+        """
+        old = self.state
+        if new.result.indefinite_steps:
+            snap_at, walked = None, new
+            if path is not None:
+                states, q = [], old.q
+                for k in range(1, SNAP_SUBSTEPS + 1):
+                    st = path(k / SNAP_SUBSTEPS, q)
+                    if not st.ok:
+                        break
+                    states.append(st)
+                    q = st.q
+                else:
+                    moves = [float(np.max(np.abs(b.G - a.G)))
+                             for a, b in zip([old] + states[:-1], states)]
+                    k = int(np.argmax(moves))
+                    others = max([m for i, m in enumerate(moves) if i != k], default=0.0)
+                    if states[k].result.indefinite_steps and moves[k] > SNAP_RATIO * others:
+                        snap_at = k
+                    walked = states[-1]
+            jump = float(np.max(np.abs(walked.G - old.G)))
+            if (snap_at is not None or
+                    (path is None and jump > 0.1 * float(np.mean(self.scene.de_length)))):
+                snap = SnapThrough(cause, old.G.copy(), walked.G.copy(), jump)
+                self.events.append(snap)
+                new = replace(walked, snap=snap)
+        self.state = new
         return new
 
     def command(self, activation=None, voltage=None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -123,11 +191,13 @@ class Twin:
         return a, None
 
     def solve(self, activation: np.ndarray, q0: np.ndarray, voltage=None) -> State:
-        """Solve for activations (N,) from q0 (n,) without changing the twin."""
-        k_de = effective_de_stiffness(np.asarray(activation, dtype=float), self.scene, voltage)
-        result = self._minimize(Energy(self.geometry, k_de), q0)
-        return self._state(result, np.asarray(activation, dtype=float), voltage,
-                           self.reference.G[:, 1])
+        """Solve for activations (N,) from q0 (n,) without changing the twin.
+
+        The scene's ``fidelity`` picks the model (dea_twin/model/fidelity.py); only
+        'full', 'reduced' and 'auto' can return a verified (``ok``) state.
+        """
+        from .fidelity import solve_state
+        return solve_state(self, activation, q0, voltage)
 
     # -- configuration ------------------------------------------------------------
     def reconfigure(self, **overrides: Any) -> State:
@@ -139,26 +209,31 @@ class Twin:
         """
         scene = self.scene.replace(**overrides)
         old = (self.scene, self.geometry, self.reference, self.state)
-        a = self.state.activation
-        v = self.state.voltage
+        same = scene.n == self.scene.n
         try:
             self.scene, self.geometry = scene, Geometry(scene)
-            if scene.n == old[0].n:
+            if same:
                 try:
                     self.reference = self._solve_reference(old[2].q)
                 except EquilibriumError:
                     self.reference = self._solve_reference(None)
-                a, v = (self.command(voltage=v) if v is not None
-                        else self.command(activation=a))
+                a, v = (self.command(voltage=old[3].voltage) if old[3].voltage is not None
+                        else self.command(activation=old[3].activation))
             else:
                 self.reference = self._solve_reference(None)
                 a, v = np.zeros(scene.n), None
-            self.state = self.reference
+            new = self.reference
             if np.any(a):
-                new = self.solve(a, self.reference.q, voltage=v)
+                # Followed from the current state, so the path matters (hysteresis).
+                new = self.solve(a, old[3].q if same else self.reference.q, voltage=v)
+                if not new.ok and same:
+                    new = self.solve(a, self.reference.q, voltage=v)
                 if not new.ok:
                     raise EquilibriumError(f'commanded state not solved after reconfigure: '
                                            f'{new.message}', new.result)
+            if same:
+                self._adopt(new, ', '.join(f'{k}={val!r}' for k, val in overrides.items()))
+            else:
                 self.state = new
         except Exception:
             self.scene, self.geometry, self.reference, self.state = old

@@ -1,0 +1,275 @@
+"""Pseudo-arclength continuation of equilibria over a scene parameter or a command.
+
+    branch = trace(scene, 'voltage:2', 0.0, 9000.0)
+    branch.events        # folds, bifurcations, pull-in, with the parameter value
+    branch.lam, branch.G, branch.stable
+
+The branch is followed in y = (w z, mu): z the solver's scaled coordinates,
+mu = lambda / |stop - start|, and w a weight that gives the displacement along the
+whole range about unit length, so an arclength step means the same on flat and on
+steep parts. Each step is an Euler predictor along the unit tangent and a Newton
+corrector on the bordered system
+
+    [ H_z / w   g_mu ] [dy_z]     [ g_z                 ]
+    [ t_z       t_mu ] [dmu ] = - [ t . (y - y_pred)    ]
+
+which stays regular through a fold, where H_z alone is singular (natural-parameter
+continuation stops there). The lowest eigenvalue of H_z tells stable (> 0) from
+unstable parts. A fold is where t_mu changes sign; a bifurcation is an eigenvalue
+crossing zero without it. g_mu = d(grad V)/d(mu) is a central difference (any
+scene key can be the parameter); everything else is analytic.
+
+Dense linear algebra: tracing is an analysis tool for moderate N (n <= ~2000).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .activation import effective_de_stiffness
+from .energy import Energy, band_to_dense
+from .errors import EquilibriumError, PullInError, SceneError
+from .geometry import Geometry
+from .scene import GLOBAL, KEY_BY_NAME, Scene
+from .solver import Scaling
+from .twin import Twin
+
+FOLD, BIFURCATION, PULL_IN = 'fold', 'bifurcation', 'pull-in'
+
+
+@dataclass(frozen=True)
+class Event:
+    """A special point on the branch: kind, parameter value, and the point index after it."""
+
+    kind: str
+    lam: float
+    index: int
+    note: str = ''
+
+
+@dataclass
+class Branch:
+    """A traced branch. lam: (P,); q: (P, n); G: (P, N, 2) [m]; stable: (P,) bool;
+    min_eigenvalue: (P,) lowest eigenvalue of the scaled Hessian [N/m]."""
+
+    param: str
+    lam: np.ndarray
+    q: np.ndarray
+    G: np.ndarray
+    theta: np.ndarray
+    stable: np.ndarray
+    min_eigenvalue: np.ndarray
+    events: list[Event] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """How a parameter value lambda becomes an Energy: a scene key or a taxel command."""
+
+    name: str
+    energy_at: Callable[[float], Energy]
+    start_scene: Callable[[float], Scene]
+    activation_at: Callable[[float], np.ndarray]
+
+
+def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None) -> Parameter:
+    """Parse ``spec``: 'voltage:i' or 'activation:i' (taxel i, 1-based), a scene key
+    ('bias_stiffness', set on every taxel) or 'key:i' (one taxel's value)."""
+    base = np.zeros(scene.n) if base_activation is None else np.asarray(base_activation, float)
+    name, _, index = spec.partition(':')
+    taxel = None
+    if index:
+        try:
+            taxel = int(index) - 1
+        except ValueError:
+            raise SceneError(f"parameter '{spec}': taxel '{index}' is not a number") from None
+        if not 0 <= taxel < scene.n:
+            raise SceneError(f"parameter '{spec}': taxel {taxel + 1} is not in 1..{scene.n}")
+    if name in ('voltage', 'activation'):
+        if taxel is None:
+            raise SceneError(f"parameter '{spec}': say which taxel, e.g. '{name}:2'")
+        geometry = Geometry(scene)
+
+        def activation_at(lam: float) -> np.ndarray:
+            a = base.copy()
+            a[taxel] = (lam / scene.full_activation_voltage) ** 2 if name == 'voltage' else lam
+            return a
+
+        def energy_at(lam: float) -> Energy:
+            return Energy(geometry, effective_de_stiffness(activation_at(lam), scene))
+
+        return Parameter(spec, energy_at, lambda lam: scene, activation_at)
+    if name not in KEY_BY_NAME or KEY_BY_NAME[name].rule in ('choice', 'count'):
+        raise SceneError(f"parameter '{spec}': not 'voltage:i', 'activation:i' or a numeric "
+                         f'scene key')
+    key = KEY_BY_NAME[name]
+    if taxel is not None and key.shape == GLOBAL:
+        raise SceneError(f"parameter '{spec}': '{name}' is one number for the scene")
+
+    def scene_at(lam: float) -> Scene:
+        if taxel is None:
+            return scene.replace(**{name: float(lam)})
+        values = np.array(getattr(scene, name), dtype=float)
+        values[taxel] = lam
+        return scene.replace(**{name: values.tolist()})
+
+    def scene_energy(lam: float) -> Energy:
+        s = scene_at(lam)
+        return Energy(Geometry(s), effective_de_stiffness(base, s))
+
+    return Parameter(spec, scene_energy, scene_at, lambda lam: base)
+
+
+def trace(scene: Scene, spec: str, start: float, stop: float, *,
+          base_activation: np.ndarray | None = None, step: float = 0.02,
+          max_points: int = 400, q0: np.ndarray | None = None) -> Branch:
+    """Follow the equilibrium branch from ``start`` towards ``stop`` (see module doc).
+
+    The first point is the twin's physical state at ``start`` (cold start from (b),
+    then the base command warm-started), or a given ``q0``. Raises SceneError on a bad
+    parameter, EquilibriumError when the start is not a verified minimum.
+    """
+    if not (np.isfinite(start) and np.isfinite(stop)) or start == stop:
+        raise SceneError(f'trace range {start!r} .. {stop!r} must be two different numbers')
+    par = parameter(scene, spec, base_activation)
+    span = stop - start                       # mu = (lam - start) / span runs 0 -> 1
+    if q0 is None:
+        twin = Twin(par.start_scene(start))
+        state = twin.solve(par.activation_at(start), twin.reference.q)
+        if not state.ok:
+            raise EquilibriumError(f'start of the trace not solved: {state.message}', state.result)
+        q0 = state.q
+    sc = Scaling(par.energy_at(start))
+
+    def grad(z: np.ndarray, mu: float) -> np.ndarray:
+        return sc.gradient(par.energy_at(start + mu * span).gradient(z * sc.s))
+
+    def hess(z: np.ndarray, mu: float) -> np.ndarray:
+        band = par.energy_at(start + mu * span).hessian_band(z * sc.s)
+        return band_to_dense(band * sc.band_scale)
+
+    def grad_mu(z: np.ndarray, mu: float) -> np.ndarray:
+        h = 1e-6
+        return (grad(z, mu + h) - grad(z, mu - h)) / (2 * h)
+
+    z = q0 / sc.s
+    mu = 0.0
+    H = hess(z, mu)
+    dz = np.linalg.solve(H, -grad_mu(z, mu))
+    # Weight: |dz/dmu| sampled at a few places of the range (it may vanish at the
+    # start, as d(V^2)/dV does at V = 0), so the range is about unit arclength.
+    rate = float(np.max(np.abs(dz)))
+    for m in (0.25, 0.5):
+        try:
+            rate = max(rate, float(np.max(np.abs(np.linalg.solve(H, -grad_mu(z, m))))))
+        except PullInError:
+            break
+    w = 1.0 / max(rate, 1e-9)
+    t = _unit(np.concatenate([w * dz, [1.0]]))
+    points = [(mu, z.copy(), H)]
+    events: list[Event] = []
+    ds = step
+    while len(points) < max_points:
+        y_prev = np.concatenate([w * z, [mu]])
+        try:
+            y, H_new, t_new, newton = _corrector(y_prev + ds * t, t, w, grad, hess, grad_mu)
+        except (PullInError, SceneError) as e:
+            # The predictor left the model's domain (s a >= 1, or a scene value out
+            # of its range): close in on the edge, then stop there.
+            if ds > 1e-4 * step:
+                ds *= 0.5
+                continue
+            kind = PULL_IN if isinstance(e, PullInError) else 'domain edge'
+            events.append(Event(kind, float('nan'), len(points), str(e)))
+            break
+        if y is None:
+            if ds <= 1e-7:
+                events.append(Event('stop', start + mu * span, len(points),
+                                    'corrector failed at the smallest step'))
+                break
+            ds *= 0.5
+            continue
+        if t_new @ t < 0:                    # keep the orientation along the branch
+            t_new = -t_new
+        z, mu = y[:-1] / w, float(y[-1])
+        if t_new[-1] * t[-1] < 0:
+            frac = t[-1] / (t[-1] - t_new[-1])
+            lam_f = start + span * (float(y_prev[-1]) + frac * (mu - float(y_prev[-1])))
+            events.append(Event(FOLD, lam_f, len(points), 'limit point: the branch turns back'))
+        t = t_new
+        points.append((mu, z.copy(), H_new))
+        # Arclength control: lengthen while the corrector converges fast.
+        if newton <= 3:
+            ds = min(1.5 * ds, 10 * step)
+        elif newton > 6:
+            ds *= 0.5
+        if mu >= 1.0 or mu < -1.0:
+            break
+    return _branch(par, scene, sc, start, span, points, events)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _corrector(y, t, w, grad, hess, grad_mu, max_newton: int = 12, tol: float = 1e-11):
+    """Newton on the bordered system; returns (y, H, tangent, iterations), y None on failure."""
+    y_pred = y.copy()
+    for it in range(1, max_newton + 1):
+        z, mu = y[:-1] / w, float(y[-1])
+        g = grad(z, mu)
+        if not np.all(np.isfinite(g)):
+            return None, None, None, it
+        H = hess(z, mu)
+        gm = grad_mu(z, mu)
+        J = np.zeros((y.size, y.size))
+        J[:-1, :-1] = H / w
+        J[:-1, -1] = gm
+        J[-1] = t
+        r = np.concatenate([g, [t @ (y - y_pred)]])
+        try:
+            dy = np.linalg.solve(J, -r)
+        except np.linalg.LinAlgError:
+            return None, None, None, it
+        y = y + dy
+        if np.max(np.abs(dy)) < tol * max(1.0, float(np.max(np.abs(y)))):
+            z, mu = y[:-1] / w, float(y[-1])
+            H = hess(z, mu)
+            J[:-1, :-1] = H / w
+            J[:-1, -1] = grad_mu(z, mu)
+            rhs = np.zeros(y.size)
+            rhs[-1] = 1.0
+            return y, H, _unit(np.linalg.solve(J, rhs)), it
+    return None, None, None, max_newton
+
+
+def _branch(par, scene, sc, start, span, points, events) -> Branch:
+    lam = np.array([start + mu * span for mu, _, _ in points])
+    q = np.array([z * sc.s for _, z, _ in points])
+    eig = np.array([np.linalg.eigvalsh(H)[0] for _, _, H in points]) * sc.stiffness
+    G, theta = [], []
+    for k, (mu, z, _) in enumerate(points):
+        pts = par.energy_at(lam[k]).geometry.points(q[k])
+        G.append(pts.G)
+        theta.append(pts.theta)
+    stable = eig > 0
+    for e in events:
+        if e.kind == 'domain edge':
+            events[events.index(e)] = Event(e.kind, float(lam[-1]), e.index, e.note)
+        if e.kind == PULL_IN:
+            # The DE stiffness, and with it the lowest eigenvalue, goes to zero at
+            # pull-in: extrapolate the last two points linearly to eig = 0.
+            lam_p = lam[-1]
+            if len(lam) > 1 and eig[-1] != eig[-2]:
+                lam_p = lam[-1] - eig[-1] * (lam[-1] - lam[-2]) / (eig[-1] - eig[-2])
+            events[events.index(e)] = Event(PULL_IN, float(lam_p), e.index, e.note)
+    for k in range(1, len(points)):
+        if stable[k] != stable[k - 1] and not any(e.kind == FOLD and e.index == k for e in events):
+            frac = eig[k - 1] / (eig[k - 1] - eig[k])
+            events.append(Event(BIFURCATION, float(lam[k - 1] + frac * (lam[k] - lam[k - 1])), k,
+                                'an eigenvalue crosses zero: stability changes'))
+    events.sort(key=lambda e: e.index)
+    return Branch(par.name, lam, q, np.array(G), np.array(theta), stable, eig, events)
