@@ -13,7 +13,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 42
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench freeze clean
+.PHONY: demo test bench figures freeze clean
 
 $(STAMP): requirements.txt setup.py setup.cfg
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,12 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m dea_twin.cli bench
+
+# The figures and tables of README.md and docs/ (re-run after a change of the model).
+figures: $(STAMP)
+	for s in frame_ratio bias_stiffness de_fraction; do \
+	  $(PY) -m dea_twin.cli sweep $$s config/three_taxel.yaml -o docs/figures || exit 1; done
+	$(PY) -m dea_twin.bench.hard_cases -o docs
 
 freeze: $(STAMP)
 	$(PY) -m pip list --format=freeze --exclude-editable
