@@ -202,10 +202,12 @@ def test_bad_commands_refused_good_ones_served(procs, probe):
     ]
     good = Float64MultiArray(data=[1.0, 0.0, 0.0])
     side.activation.publish(good)
+    side.wait_counter('commands_solved', 1)
+    # The bad ones after the good one is solved: the health then ends at WARN
+    # (a solve finishing after a refusal would set it back to OK).
     for pub, msg in bad:
         pub.publish(msg)
     c = side.wait_counter('commands_refused', len(bad))
-    side.wait_counter('commands_solved', 1)
     side.settle()
     assert_state_equal(side, twin.update(activation=[1.0, 0.0, 0.0]))
     c = side.counters()
@@ -225,13 +227,20 @@ def test_failed_solve_is_not_published(procs, probe):
     procs.twin()
     side = Twinside(probe)
     side.wait_ready()
-    # One Newton iteration: the reference (already converged) re-solves, a big command cannot.
+    # A soft bias spring (full activation then moves the spacers far), then one
+    # Newton iteration: the reference (already converged) re-solves, a big command
+    # cannot.
     setp = probe.node.create_client(SetParameters, '/dea_twin/set_parameters')
+    res = _call(probe, setp, SetParameters.Request(parameters=[ParameterMsg(
+        name='bias_stiffness', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                    double_value=1e3))]))
+    assert res.results[0].successful, res.results[0].reason
+    side.wait_counter('reconfigured', 1)
     res = _call(probe, setp, SetParameters.Request(parameters=[ParameterMsg(
         name='max_iterations', value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
                                                     integer_value=1))]))
     assert res.results[0].successful, res.results[0].reason
-    side.wait_counter('reconfigured', 1)
+    side.wait_counter('reconfigured', 2)
     side.settle()
     before = list(side.strokes[-1].data)
     n_before = len(side.strokes)
