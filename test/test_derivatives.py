@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from helpers import assert_allclose, rng
 
+from dea_twin.model import kernels
 from dea_twin.model.energy import Energy, band_to_dense
 from dea_twin.model.geometry import Geometry
 from dea_twin.model.scene import load_scene
-from dea_twin.model.solver import Scaling
 from dea_twin.model.solver import Scaling
 
 CASES = {
@@ -29,9 +29,20 @@ def random_state(geometry: Geometry, generator) -> np.ndarray:
     return q
 
 
+BACKENDS = ['numpy'] + (['numba'] if kernels.HAVE_NUMBA else [])
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request):
+    """Run a test on each energy backend (dea_twin.model.kernels), restoring the default."""
+    old = kernels.set_backend(request.param)
+    yield request.param
+    kernels.set_backend(old)
+
+
 @pytest.mark.parametrize('n', [1, 3, 7])
 @pytest.mark.parametrize('case', sorted(CASES))
-def test_gradient_and_hessian_match_finite_differences(n, case):
+def test_gradient_and_hessian_match_finite_differences(n, case, backend):
     scene = load_scene(None, taxels=n, **CASES[case])
     geometry = Geometry(scene)
     g_rng = rng(100 * n + len(case))
@@ -59,6 +70,31 @@ def test_gradient_and_hessian_match_finite_differences(n, case):
         assert_allclose(gz, fd_gz, rtol=1e-5, atol=1e-6 * np.max(np.abs(gz)))
         assert_allclose(H * S, fd_H * S, rtol=1e-5, atol=1e-7 * np.max(np.abs(H * S)))
         assert_allclose(H, H.T, rtol=0, atol=0)
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba not installed')
+@pytest.mark.parametrize('n', [1, 3, 7, 40])
+@pytest.mark.parametrize('case', sorted(CASES))
+def test_backends_agree(n, case):
+    """The compiled kernel and the numpy path give the same V, gradient and band."""
+    scene = load_scene(None, taxels=n, **CASES[case])
+    geometry = Geometry(scene)
+    g_rng = rng(7 * n + len(case))
+    energy = Energy(geometry, scene.de_stiffness[:, None] * g_rng.uniform(0.8, 1.0, (n, 2)))
+    q = random_state(geometry, g_rng)
+    out = {}
+    for b in ('numpy', 'numba'):
+        old = kernels.set_backend(b)
+        try:
+            out[b] = [energy.evaluate(q, order) for order in (0, 1, 2)]
+        finally:
+            kernels.set_backend(old)
+    for order in (0, 1, 2):
+        for a, c in zip(out['numpy'][order], out['numba'][order]):
+            if a is None:
+                assert c is None
+            else:
+                assert_allclose(c, a, rtol=1e-12, atol=1e-12 * np.max(np.abs(a)))
 
 
 def test_hessian_is_banded_and_never_dense():

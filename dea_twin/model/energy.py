@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels as _kernels
 from .geometry import (AX, AY, BANDWIDTH, BX, BY, EX, EY, FX, FY, GX, GY, N_LOCAL, TH,
                        Geometry)
 
@@ -183,6 +184,9 @@ class Energy:
 
         Returns (V, g, H_band), with None for what was not asked for.
         """
+        # Backend switch (dea_twin.model.kernels): the compiled kernel for the paper's laws.
+        if _kernels._backend == 'numba' and not (self.tension_only or self.bistable):
+            return _kernels.evaluate(self, q, order)
         X = self.geometry.local(q)
         u, c = self._separations(X)
         l = np.hypot(u[..., 0], u[..., 1])

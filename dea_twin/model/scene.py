@@ -94,6 +94,11 @@ KEYS: tuple[Key, ...] = (
     Key('bistable_gap', 0.002, TAXEL, 'positive', 'm',
         'half the distance between the two stable lengths of a bistable bias element'),
     # Runtime options (not physics).
+    Key('fidelity', 'full', GLOBAL, 'choice', '',
+        "model fidelity of a solve: 'full', 'linear' (one tangent step, not verified), "
+        "'reduced' (gravity dropped, certified against the full model) or 'auto' "
+        '(reduced where provably within tol); see dea_twin/model/fidelity.py',
+        live=True, choices=('full', 'linear', 'reduced', 'auto')),
     Key('solver_tolerance', 1.0e-10, GLOBAL, 'positive', '',
         'equilibrium tolerance: largest Newton correction, relative to the mean l_DE0', live=True),
     Key('max_iterations', 100, GLOBAL, 'count', '', 'Newton iteration limit per solve', live=True),
@@ -175,6 +180,7 @@ class Scene:
     membrane_model: str
     bias_model: str
     bistable_gap: np.ndarray
+    fidelity: str
     solver_tolerance: float
     max_iterations: int
     publish_rate: float

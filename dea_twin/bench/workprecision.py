@@ -1,0 +1,197 @@
+"""Work-precision of the warm-start task: the reference state (c), then one taxel activated.
+
+Error = the largest spacer-centre error |G_i - G_i,ref| [m] against a reference solved
+to the float64 limit by the project's trust-region solver on the numpy backend (tol
+1e-14) and cross-checked by scipy's hybr (xtol 1e-15, analytic Jacobian); time = the
+median wall time of one solve from the reference state. Every method gets the same
+energy (the compiled kernel, unless the label says numpy) and the same start.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.optimize as so
+
+from ..model import fidelity, kernels
+from ..model.activation import effective_de_stiffness
+from ..model.energy import Energy, band_to_dense
+from ..model.solver import minimize
+from ..model.twin import Twin
+from .core import scene_for
+from ..model.scene import load_scene
+
+TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12)
+
+
+@dataclass
+class Line:
+    method: str
+    tol: list = field(default_factory=list)
+    error: list = field(default_factory=list)     # [m]
+    time: list = field(default_factory=list)      # [s]
+    ok: list = field(default_factory=list)        # the method's own success flag
+
+
+@dataclass
+class Task:
+    name: str
+    twin: Twin
+    energy: Energy
+    q0: np.ndarray
+    q_ref: np.ndarray
+    cross_check: float     # |G_ref - G_hybr| [m]
+
+
+def scenes(quick: bool) -> dict:
+    return {'nominal (N = 3)': load_scene(None),
+            'hard: k_B = 1e8 N/m (N = 3)': load_scene(None, bias_stiffness=1e8),
+            'N = 100': scene_for(100)}
+
+
+def make_task(name: str, scene) -> Task:
+    twin = Twin(scene)
+    a = np.zeros(scene.n)
+    a[scene.n // 2] = 1.0
+    energy = Energy(twin.geometry, effective_de_stiffness(a, scene))
+    q0 = twin.reference.q.copy()
+    old = kernels.set_backend('numpy')
+    try:
+        ref = minimize(energy, q0, tol=1e-14, max_iter=300)
+        ref2 = so.root(lambda q: energy.gradient(q), ref.x,
+                       jac=lambda q: band_to_dense(energy.hessian_band(q)), method='hybr',
+                       options={'xtol': 1e-15})
+    finally:
+        kernels.set_backend(old)
+    t = Task(name, twin, energy, q0, ref.x, 0.0)
+    t.cross_check = spacer_error(t, ref2.x)
+    return t
+
+
+def spacer_error(task: Task, q: np.ndarray) -> float:
+    G = task.twin.geometry.points(q).G
+    G0 = task.twin.geometry.points(task.q_ref).G
+    return float(np.max(np.hypot(*(G - G0).T)))
+
+
+def _time(fn, repeats: int, budget: float = 2.0):
+    """(median time, last result); fewer repeats when one call is slow."""
+    times, out = [], None
+    t_start = time.perf_counter()
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+        if time.perf_counter() - t_start > budget and k >= 0:
+            break
+    return statistics.median(times), out
+
+
+def run_task(task: Task, repeats: int, quick: bool) -> list[Line]:
+    E, q0, twin = task.energy, task.q0, task.twin
+    s = twin.scene
+    lines = []
+
+    def add(line, tol, fn, x_of, ok_of):
+        t, out = _time(fn, repeats)
+        line.tol.append(tol)
+        line.time.append(t)
+        line.error.append(spacer_error(task, x_of(out)))
+        line.ok.append(bool(ok_of(out)))
+
+    ms = twin.max_step
+    L = Line('dea_twin full (compiled)')
+    for tol in TOLS:
+        add(L, tol, lambda: fidelity.solve_full(E, q0, tol=tol, max_iter=100, max_step=ms),
+            lambda r: r.x, lambda r: r.ok)
+    lines.append(L)
+    L = Line('dea_twin full (numpy backend)')
+    old = kernels.set_backend('numpy')
+    try:
+        for tol in TOLS:
+            add(L, tol, lambda: minimize(E, q0, tol=tol, max_iter=100, max_step=ms),
+                lambda r: r.x, lambda r: r.ok)
+    finally:
+        kernels.set_backend(old)
+    lines.append(L)
+    for level in ('reduced', 'auto'):
+        L = Line(f'dea_twin {level}')
+        for tol in TOLS:
+            tw = _with_tol(twin, tol, level)
+            add(L, tol, lambda: fidelity.solve_result(tw, E, q0, level), lambda r: r.x,
+                lambda r: r.ok)
+        lines.append(L)
+    L = Line('dea_twin linear (1 tangent step)')
+    add(L, float('nan'), lambda: fidelity.solve_linear(E, q0, tol=s.solver_tolerance),
+        lambda r: r.x, lambda r: r.ok)
+    lines.append(L)
+
+    tols = TOLS[::2] if quick else TOLS          # scipy methods: fewer points when quick
+    grad = E.gradient
+    jac = lambda q: band_to_dense(E.hessian_band(q))  # noqa: E731
+    for label, j, backend in (('root hybr, analytic J', jac, None),
+                              ('root hybr, analytic J (numpy backend)', jac, 'numpy'),
+                              ('root hybr, finite-difference J', None, None)):
+        if j is None and quick and E.n > 200:
+            continue
+        L = Line(label)
+        old = kernels.set_backend(backend) if backend else None
+        try:
+            for tol in tols:
+                add(L, tol, lambda: so.root(grad, q0, jac=j, method='hybr',
+                                            options={'xtol': tol}),
+                    lambda r: r.x, lambda r: r.success)
+        finally:
+            if old:
+                kernels.set_backend(old)
+        lines.append(L)
+    f = lambda q: E.value(q)  # noqa: E731
+    if E.n <= 300:
+        L = Line('minimize trust-exact, analytic H')
+        for tol in tols:
+            add(L, tol, lambda: so.minimize(f, q0, jac=grad, hess=jac, method='trust-exact',
+                                            options={'gtol': tol * 1e3, 'maxiter': 200}),
+                lambda r: r.x, lambda r: r.success)
+        lines.append(L)
+    L = Line('minimize L-BFGS-B')
+    for tol in tols:
+        add(L, tol, lambda: so.minimize(f, q0, jac=grad, method='L-BFGS-B',
+                                        options={'gtol': tol * 1e3, 'ftol': tol * 1e-3,
+                                                 'maxiter': 300 if quick else 2000}),
+            lambda r: r.x, lambda r: r.success)
+    lines.append(L)
+    return lines
+
+
+def _with_tol(twin: Twin, tol: float, level: str):
+    """A view of the twin with another tolerance (for fidelity.solve_result)."""
+    class _T:
+        pass
+    t = _T()
+    t.scene = twin.scene.replace(solver_tolerance=tol, fidelity=level)
+    t.geometry, t.reference, t.max_step = twin.geometry, twin.reference, twin.max_step
+    return t
+
+
+def plot(task: Task, lines: list[Line], path: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    floor = 1e-17
+    for i, L in enumerate(lines):
+        err = np.maximum(L.error, floor)
+        style = '-o' if L.method.startswith('dea_twin') else '--s'
+        ax.loglog(err, np.asarray(L.time) * 1e3, style, label=L.method, ms=4,
+                  color=f'C{i % 10}')
+    ax.set_xlabel('largest spacer position error [m] (floored at 1e-17)')
+    ax.set_ylabel('time per warm solve [ms]')
+    ax.set_title(f'Work-precision: {task.name}, one taxel activated')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

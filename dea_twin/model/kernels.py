@@ -1,0 +1,435 @@
+"""Compiled (numba) kernels behind the same API as the numpy core: energy and Newton solves.
+
+Two backends compute :meth:`dea_twin.model.energy.Energy.evaluate`:
+
+* ``'numpy'``: the batched numpy path of energy.py (every constitutive law);
+* ``'numba'``: one fused loop over the taxels that writes the gradient and the
+  LAPACK upper band directly, for the paper's laws (membrane_model and
+  bias_model both 'linear'); other laws fall back to numpy.
+
+The backend is chosen once at import: ``numba`` when it imports, else ``numpy``;
+the environment variable ``DEA_TWIN_BACKEND=numpy`` (or :func:`set_backend`)
+forces the numpy path. Both are tested against each other and against finite
+differences (test/test_derivatives.py). Measured on this project's machine
+(docs/BENCHMARKS.md): the compiled evaluation is ~30x faster at N = 3 (Python
+overhead of the batched numpy path) and ~10x at N = 10 000.
+
+:func:`newton_solve` is the compiled warm-start fast path: plain Newton steps
+with the project's arc step and banded Cholesky, judged by exactly the
+solver's convergence certificate (an unshifted Cholesky factor of the scaled
+Hessian at the returned point and a largest Newton correction <= tol). It gives
+up (status FALLBACK) on anything a trust region is needed for: an indefinite
+Hessian, a step longer than ``max_step``, a step that raises V past its
+rounding level, the iteration limit. The caller then runs
+:func:`dea_twin.model.solver.minimize`; so the fast path never changes *which*
+states are reported as verified, only how fast the easy ones are found.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:  # numba is optional: the numpy path is always there
+    import numba
+    from numba import njit
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only without numba
+    numba = None
+    HAVE_NUMBA = False
+
+BACKENDS = ('numpy', 'numba')
+_backend = os.environ.get('DEA_TWIN_BACKEND', 'numba' if HAVE_NUMBA else 'numpy')
+if _backend not in BACKENDS or (_backend == 'numba' and not HAVE_NUMBA):
+    _backend = 'numpy'
+
+# Status codes of newton_solve (CONVERGED matches solver.CONVERGED).
+CONVERGED, FALLBACK, NOT_FINITE = 0, -1, 4
+
+
+def backend() -> str:
+    """The active backend of Energy.evaluate: 'numba' or 'numpy'."""
+    return _backend
+
+
+def set_backend(name: str) -> str:
+    """Choose the backend ('numba' or 'numpy'); returns the previous one."""
+    global _backend
+    if name not in BACKENDS:
+        raise ValueError(f'backend {name!r} must be one of {BACKENDS}')
+    if name == 'numba' and not HAVE_NUMBA:
+        raise RuntimeError('numba is not installed')
+    old, _backend = _backend, name
+    return old
+
+
+def supports(energy) -> bool:
+    """The compiled kernel covers the paper's laws (linear membranes, linear bias springs)."""
+    return not (energy.tension_only or energy.bistable)
+
+
+class Packed:
+    """The constant arrays of one Energy, contiguous float64, as the kernels take them."""
+
+    __slots__ = ('k', 'l0', 'r', 'H', 'kF', 'HF', 'gg', 'clamp', 'has_frame', 'has_gravity',
+                 'n_taxels', 'n')
+
+    def __init__(self, energy):
+        geo = energy.geometry
+        N = geo.scene.n
+        self.n_taxels, self.n = N, energy.n
+        self.k = np.ascontiguousarray(energy.k, dtype=float)
+        self.l0 = np.ascontiguousarray(energy.l0, dtype=float)
+        self.r = np.ascontiguousarray(energy.r, dtype=float)
+        self.H = np.ascontiguousarray(geo.bias_anchor, dtype=float)
+        self.has_frame = energy.k_frame is not None
+        self.kF = (np.ascontiguousarray(energy.k_frame, dtype=float) if self.has_frame
+                   else np.zeros(N))
+        self.HF = np.ascontiguousarray(np.vstack([geo.frame_anchor, [[0.0, 0.0]]]), dtype=float)
+        self.has_gravity = energy.gravity_gradient is not None
+        self.gg = (np.ascontiguousarray(energy.gravity_gradient, dtype=float)
+                   if self.has_gravity else np.zeros(energy.n))
+        self.clamp = np.ascontiguousarray(geo.clamp_right, dtype=float)
+
+
+def packed(energy) -> Packed:
+    p = getattr(energy, '_packed', None)
+    if p is None:
+        p = energy._packed = Packed(energy)
+    return p
+
+
+def evaluate(energy, q: np.ndarray, order: int = 2):
+    """Energy.evaluate with the compiled kernel: (V, g or None, band or None)."""
+    p = packed(energy)
+    q = np.ascontiguousarray(q, dtype=float)
+    g = np.empty(p.n) if order >= 1 else np.empty(0)
+    band = np.empty((11, p.n)) if order >= 2 else np.empty((11, 0))
+    V = _evaluate(q, p.k, p.l0, p.r, p.H, p.kF, p.HF, p.gg, p.clamp, p.has_frame,
+                  p.has_gravity, order, g, band.T)
+    return V, (g if order >= 1 else None), (band if order >= 2 else None)
+
+
+def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale: float,
+                 tol: float, max_iter: int, max_step: float):
+    """Compiled plain-Newton warm start; see the module docstring.
+
+    Returns (status, q, iterations, evaluations, V, gz (n,), Hz band (11, n),
+    largest scaled Newton correction at q).
+    """
+    p = packed(energy)
+    q = np.array(q0, dtype=float)
+    gz = np.empty(p.n)
+    HzT = np.empty((p.n, 11))
+    out = np.zeros(4)
+    status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, p.k, p.l0, p.r, p.H,
+                     p.kF, p.HF, p.gg, p.clamp, p.has_frame, p.has_gravity, gz, HzT, out)
+    return status, q, int(out[0]), int(out[1]), float(out[2]), gz, HzT.T, float(out[3])
+
+
+def _jit(f):
+    return njit(cache=True, fastmath=False, nogil=True)(f) if HAVE_NUMBA else f
+
+
+def _jit_fast(f):
+    """Reassociation allowed (vectorised dot products; no NaN/inf assumptions)."""
+    return (njit(cache=True, fastmath={'reassoc', 'contract', 'nsz', 'arcp'}, nogil=True)(f)
+            if HAVE_NUMBA else f)
+
+
+@_jit
+def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g, bT):
+    """V(q); fills g (n,) for order >= 1 and, for order 2, bT (n, 11), the transpose of the
+    upper band: bT[j, u + i - j] = H[i, j] (contiguous per column, for the Cholesky)."""
+    N = r.shape[0]
+    n = q.shape[0]
+    u = 10
+    if order >= 1:
+        g[:] = 0.0
+    if order >= 2:
+        bT[:, :] = 0.0
+    X = np.empty(11)
+    idx = np.empty(11, np.int64)
+    gl = np.empty(11)
+    Hl = np.empty((11, 11))
+    cs = np.empty(5, np.int64)
+    c0 = np.empty(5)
+    c1 = np.empty(5)
+    # (tail slot x, head slot x) of the five springs; -1: no tail (the bias anchor).
+    tails = (0, 2, 4, 7, -1)
+    heads = (2, 4, 7, 9, 4)
+    V = 0.0
+    for i in range(N):
+        base = 9 * i - 2
+        for a in range(11):
+            j = base + a
+            idx[a] = j
+            if i == 0 and a < 2:
+                X[a] = 0.0
+                idx[a] = -1
+            elif i == N - 1 and a >= 9:
+                X[a] = clamp[a - 9]
+                idx[a] = -1
+            else:
+                X[a] = q[j]
+        th = X[6]
+        cth, sth = np.cos(th), np.sin(th)
+        rc0, rc1 = r[i] * cth, r[i] * sth
+        if order >= 1:
+            gl[:] = 0.0
+        if order >= 2:
+            Hl[:, :] = 0.0
+        fth0 = 0.0
+        fth1 = 0.0
+        for t in range(5):
+            ta, hd = tails[t], heads[t]
+            ux = X[hd]
+            uy = X[hd + 1]
+            if ta >= 0:
+                ux -= X[ta]
+                uy -= X[ta + 1]
+            else:
+                ux -= Hb[i, 0]
+                uy -= Hb[i, 1]
+            if t == 1:        # C - B, C = G - r c
+                ux -= rc0
+                uy -= rc1
+            elif t == 2:      # E - D, D = G + r c
+                ux -= rc0
+                uy -= rc1
+            ll = np.sqrt(ux * ux + uy * uy)
+            st = ll - l0[i, t]
+            kk = k[i, t]
+            V += 0.5 * kk * st * st
+            if order == 0:
+                continue
+            ex, ey = ux / ll, uy / ll
+            dphi = kk * st
+            fx, fy = dphi * ex, dphi * ey
+            if ta >= 0:
+                gl[ta] -= fx
+                gl[ta + 1] -= fy
+            gl[hd] += fx
+            gl[hd + 1] += fy
+            uthx, uthy = 0.0, 0.0
+            if t == 1 or t == 2:
+                uthx, uthy = rc1, -rc0          # r (sin, -cos)
+                gl[6] += fx * uthx + fy * uthy
+                fth0 += fx
+                fth1 += fy
+            if order < 2:
+                continue
+            tt = dphi / ll
+            a1 = kk - tt
+            K00 = a1 * ex * ex + tt
+            K01 = a1 * ex * ey
+            K11 = a1 * ey * ey + tt
+            # Nonzero columns of J (2 x 11): -I on the tail, +I on the head, u_theta on slot 6.
+            m = 0
+            if ta >= 0:
+                cs[0], c0[0], c1[0] = ta, -1.0, 0.0
+                cs[1], c0[1], c1[1] = ta + 1, 0.0, -1.0
+                m = 2
+            cs[m], c0[m], c1[m] = hd, 1.0, 0.0
+            cs[m + 1], c0[m + 1], c1[m + 1] = hd + 1, 0.0, 1.0
+            m += 2
+            if t == 1 or t == 2:
+                cs[m], c0[m], c1[m] = 6, uthx, uthy
+                m += 1
+            for aa in range(m):               # Hl += J^T K J
+                j0, j1 = c0[aa], c1[aa]
+                kj0 = K00 * j0 + K01 * j1
+                kj1 = K01 * j0 + K11 * j1
+                sa = cs[aa]
+                for bb in range(m):
+                    Hl[sa, cs[bb]] += kj0 * c0[bb] + kj1 * c1[bb]
+        if order >= 2:
+            Hl[6, 6] += fth0 * rc0 + fth1 * rc1
+        if has_frame and kF[i] != 0.0:
+            dx, dy = X[9] - HF[i, 0], X[10] - HF[i, 1]
+            V += 0.5 * kF[i] * (dx * dx + dy * dy)
+            if order >= 1:
+                gl[9] += kF[i] * dx
+                gl[10] += kF[i] * dy
+            if order >= 2:
+                Hl[9, 9] += kF[i]
+                Hl[10, 10] += kF[i]
+        if order >= 1:
+            for a in range(11):
+                if idx[a] >= 0:
+                    g[idx[a]] += gl[a]
+        if order >= 2:
+            for a in range(11):
+                ia = idx[a]
+                if ia < 0:
+                    continue
+                for b in range(11):
+                    jb = idx[b]
+                    if jb < 0 or ia > jb:
+                        continue
+                    bT[jb, u + ia - jb] += Hl[a, b]
+    if has_gravity:
+        for j in range(n):
+            V += gg[j] * q[j]
+            if order >= 1:
+                g[j] += gg[j]
+    return V
+
+
+@_jit_fast
+def _cholesky(A, R, s, e_ref):
+    """Banded Cholesky of the scaled matrix D A D / e_ref (D = diag(s)) = R^T R, on
+    transposed upper band storage (n, u + 1): A[j, u + i - j] = H[i, j]. False when not
+    positive definite. Up-looking (column j of R from the u columns before it, inner
+    loops over contiguous memory), the scaling applied on the fly: one pass over A."""
+    n = A.shape[0]
+    u = A.shape[1] - 1
+    for j in range(n):
+        k0 = max(0, j - u)
+        sj = s[j] / e_ref
+        for i in range(k0, j + 1):
+            acc = A[j, u + i - j] * s[i] * sj
+            for kk in range(k0, i):
+                acc -= R[i, u + kk - i] * R[j, u + kk - j]
+            if i == j:
+                if not acc > 0.0:
+                    return False
+                R[j, u] = np.sqrt(acc)
+            else:
+                R[j, u + i - j] = acc / R[i, u]
+        for i in range(j - u, k0):      # zero the unused corner of the first columns
+            R[j, u + i - j] = 0.0
+    return True
+
+
+@_jit_fast
+def _cho_solve(R, b, x):
+    """x = (R^T R)^-1 b for a transposed upper band factor R (n, u + 1); b may be x."""
+    n = R.shape[0]
+    u = R.shape[1] - 1
+    for j in range(n):                # R^T y = b
+        s = b[j]
+        for kk in range(max(0, j - u), j):
+            s -= R[j, u + kk - j] * x[kk]
+        x[j] = s / R[j, u]
+    for j in range(n - 1, -1, -1):    # R x = y
+        s = x[j]
+        for m in range(j + 1, min(n, j + u + 1)):
+            s -= R[m, u + j - m] * x[m]
+        x[j] = s / R[j, u]
+
+
+@_jit
+def _scale(g, bT, s, e_ref, gz, HzT):
+    n = g.shape[0]
+    u = bT.shape[1] - 1
+    for j in range(n):
+        gz[j] = g[j] * s[j] / e_ref
+        for d in range(u + 1):
+            i = j - d
+            if i >= 0:
+                HzT[j, u - d] = bT[j, u - d] * s[i] * s[j] / e_ref
+            else:
+                HzT[j, u - d] = 0.0
+
+
+@_jit
+def _arc_step(q, dq, Hb, q_new):
+    """Geometry.step: q + dq with each spacer's move about its bias anchor along the arc."""
+    n = q.shape[0]
+    for j in range(n):
+        q_new[j] = q[j] + dq[j]
+    N = Hb.shape[0]
+    for i in range(N):
+        jx = 9 * i + 2
+        ux, uy = q[jx] - Hb[i, 0], q[jx + 1] - Hb[i, 1]
+        rho = np.sqrt(ux * ux + uy * uy)
+        ex, ey = ux / rho, uy / rho
+        dx, dy = dq[jx], dq[jx + 1]
+        radial = ex * dx + ey * dy
+        wx, wy = ux + dx - radial * ex, uy + dy - radial * ey
+        wl = np.sqrt(wx * wx + wy * wy)
+        f = (rho + radial) / wl
+        q_new[jx] = Hb[i, 0] + f * wx
+        q_new[jx + 1] = Hb[i, 1] + f * wy
+
+
+@_jit
+def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, HF, gg, clamp,
+            has_frame, has_gravity, gz, Hz, out):
+    # Hz: (n, 11) transposed scaled band, filled at the returned point
+    n = q.shape[0]
+    eps = 2.220446049250313e-16
+    g = np.empty(n)
+    band = np.empty((n, 11))
+    R = np.empty((n, 11))
+    p = np.empty(n)
+    dq = np.empty(n)
+    q_try = np.empty(n)
+    g_try = np.empty(n)
+    b_try = np.empty((n, 11))
+    V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
+    evaluations = 1
+    iterations = 0
+    status = -1
+    pn = np.inf
+    while True:
+        if not np.isfinite(V):
+            status = 4
+            break
+        for j in range(n):
+            gz[j] = g[j] * s[j] / e_ref
+        if not _cholesky(band, R, s, e_ref):
+            break                                  # indefinite: the trust region's job
+        for j in range(n):
+            p[j] = -gz[j]
+        _cho_solve(R, p, p)
+        pn = 0.0
+        p2 = 0.0
+        gmax = 0.0
+        for j in range(n):
+            pn = max(pn, abs(p[j]))
+            p2 += p[j] * p[j]
+            gmax = max(gmax, abs(gz[j]))
+        if not np.isfinite(pn):
+            status = 4
+            break
+        if pn <= tol:
+            status = 0
+            break
+        if iterations >= max_iter or norm_scale * np.sqrt(p2) > max_step:
+            break
+        iterations += 1
+        for j in range(n):
+            dq[j] = s[j] * p[j]
+        _arc_step(q, dq, Hb, q_try)
+        V_try = _evaluate(q_try, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
+                          g_try, b_try)
+        evaluations += 1
+        if not np.isfinite(V_try):
+            break
+        noise = 1e3 * eps * (abs(V) + e_ref)
+        if V_try > V + noise:
+            break                                  # a rising V: let the trust region decide
+        predicted = 0.0                            # -(g.p + p.H.p/2) = |p|_H^2 / 2 for Newton
+        for j in range(n):
+            predicted -= 0.5 * gz[j] * p[j]
+        if predicted * e_ref <= noise:
+            gmax_try = 0.0
+            for j in range(n):
+                gmax_try = max(gmax_try, abs(g_try[j] * s[j] / e_ref))
+            if not gmax_try < gmax:
+                break
+        elif (V - V_try) / e_ref < 1e-4 * predicted:
+            break
+        q[:] = q_try
+        g, g_try = g_try, g
+        band, b_try = b_try, band
+        V = V_try
+    _scale(g, band, s, e_ref, gz, Hz)
+    out[0] = iterations
+    out[1] = evaluations
+    out[2] = V
+    out[3] = pn
+    return status

@@ -1,0 +1,89 @@
+"""Fidelity levels (dea_twin/model/fidelity.py) and the compiled fast path."""
+
+import numpy as np
+import pytest
+from helpers import assert_allclose, assert_verified_minimum
+
+from dea_twin.model import fidelity, kernels
+from dea_twin.model.scene import load_scene
+from dea_twin.model.solver import minimize
+from dea_twin.model.twin import Twin
+from dea_twin.model.activation import effective_de_stiffness
+from dea_twin.model.energy import Energy
+
+A2 = [0.0, 1.0, 0.0]
+
+
+@pytest.fixture(scope='module')
+def full_twin():
+    return Twin(load_scene(None))
+
+
+def test_fidelity_is_a_scene_key():
+    assert load_scene(None).fidelity == 'full'
+    assert load_scene(None, fidelity='auto').fidelity == 'auto'
+    with pytest.raises(Exception, match='fidelity'):
+        load_scene(None, fidelity='fast')
+
+
+def test_full_equals_trust_region_solver(full_twin):
+    s = full_twin.solve(np.array(A2), full_twin.reference.q)
+    assert s.ok
+    assert_verified_minimum(full_twin, s)
+    energy = Energy(full_twin.geometry, effective_de_stiffness(np.array(A2), full_twin.scene))
+    r = minimize(energy, full_twin.reference.q, tol=1e-12)
+    assert_allclose(s.q, r.x, rtol=0, atol=1e-12)
+
+
+def test_linear_is_flagged_and_never_becomes_the_state():
+    twin = Twin(load_scene(None, fidelity='linear'))
+    ref = twin.state
+    s = twin.update(activation=A2)
+    assert not s.ok and not s.converged
+    assert s.status == fidelity.LINEARISED
+    assert twin.state is ref                       # the twin keeps the verified state
+    # a tangent step is close to, but not, the equilibrium
+    full = Twin(load_scene(None)).update(activation=A2)
+    err = np.max(np.abs(s.G - full.G))
+    assert 0 < err < 1e-5
+    # the same command as the equilibrium: no step needed, verified
+    same = twin.solve(np.zeros(3), twin.reference.q)
+    assert same.ok and same.status == 0
+
+
+def test_reduced_within_claimed_tolerance_or_flagged():
+    loose = Twin(load_scene(None, fidelity='reduced', solver_tolerance=1e-3))
+    tight = Twin(load_scene(None, fidelity='reduced', solver_tolerance=1e-12))
+    full = Twin(load_scene(None, solver_tolerance=1e-12)).update(activation=A2)
+    s = loose.update(activation=A2)
+    assert s.ok          # gravity's shift (5e-5 L_ref) is below 1e-3 L_ref: certified for the full model
+    L = float(np.mean(loose.scene.de_length))
+    assert np.max(np.abs(s.G - full.G)) < 1e-3 * L
+    t = tight.update(activation=A2)
+    assert not t.ok and t.status == fidelity.REDUCED_UNVERIFIED
+    assert t.result.error_estimate > 1e-12 * L
+
+
+def test_auto_chooses_reduced_only_when_provably_within_tol():
+    loose = Twin(load_scene(None, fidelity='auto', solver_tolerance=1e-3))
+    tight = Twin(load_scene(None, fidelity='auto', solver_tolerance=1e-12))
+    assert fidelity.choose(loose) == 'reduced'
+    assert fidelity.choose(tight) == 'full'
+    for twin in (loose, tight):
+        s = twin.update(activation=A2)
+        assert s.ok
+    no_g = Twin(load_scene(None, fidelity='auto', gravity=0.0))
+    assert fidelity.gravity_shift(no_g) == 0.0 and fidelity.choose(no_g) == 'reduced'
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba not installed')
+def test_fast_path_falls_back_on_hard_starts():
+    """From the flat state (b) the Hessian is indefinite: the fast path must hand over."""
+    twin = Twin(load_scene(None))
+    energy = Energy(twin.geometry, effective_de_stiffness(np.zeros(3), twin.scene))
+    m = fidelity._model(twin.geometry, energy)
+    status = kernels.newton_solve(energy, twin.geometry.q_flat, m.s, m.e_ref, m.norm_scale,
+                                  1e-10, 100, 0.25)[0]
+    assert status != kernels.CONVERGED
+    r = fidelity.solve_full(energy, twin.reference.q, tol=1e-10, max_iter=100, max_step=0.25)
+    assert r.ok and r.error_estimate <= 1e-10 * m.length
