@@ -157,3 +157,24 @@ def test_fuzzed_scenes_give_verified_minima_or_clear_failures(params, command):
         assert_verified_minimum(twin, state)
     else:
         assert twin.state is not state        # never adopted
+
+
+def test_command_crossing_a_fold_snaps_and_the_path_matters():
+    """Held at full activation, the upper well survives d_0 = 19.4 mm (its fold moves
+    with the membrane's stiffness); switching the activation off then ends that
+    branch: the twin snaps to the other well, reports it, and switching on again
+    does not bring it back (hysteresis in the command)."""
+    twin = dea_twin.Twin(dea_twin.load_scene('config/bistable_one_taxel.yaml'))
+    twin.update(activation=[1.0])
+    for lc in np.linspace(0.008, 0.0194, 40):
+        twin.reconfigure(bias_free_length=float(lc))
+    assert not twin.events
+    high = twin.state.G[0, 1]
+    states = [twin.update(activation=[a]) for a in np.linspace(1.0, 0.0, 6)]
+    snapped = [s for s in states if s.snap is not None]
+    assert len(snapped) == 1 and snapped[0] is states[-1]
+    assert snapped[0].snap.jump > 3e-3 and twin.events == [snapped[0].snap]
+    back = twin.update(activation=[1.0])
+    assert back.ok and back.snap is None and high - back.G[0, 1] > 3e-3
+    for s in states + [back]:
+        assert_verified_minimum(twin, s)

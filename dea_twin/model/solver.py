@@ -96,6 +96,7 @@ class SolveResult:
     evaluations: int
     solve_time: float
     indefinite_steps: int = 0   # iterations that met negative curvature (a fold was crossed)
+    first_correction: float = float('inf')   # Newton correction at q0 [m] (inf: indefinite)
     hessian: np.ndarray | None = field(default=None, repr=False)   # scaled band at x
     stiffness_scale: float = field(default=1.0, repr=False)
 
@@ -288,6 +289,7 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
     if q.shape != (energy.n,):
         raise ValueError(f'q0 has shape {q.shape}, expected ({energy.n},)')
     evaluations = iterations = indefinite = 0
+    first = 0.0
     radius = max_step
     pz_norm = float('inf')
     V, g, band = energy.evaluate(q)
@@ -306,6 +308,8 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
             if pz_norm <= tol:
                 status = CONVERGED
                 break
+        if iterations == 0:
+            first = pz_norm if stable else float('inf')
         if iterations >= max_iter:
             status = MAX_ITERATIONS
             break
@@ -344,5 +348,6 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
         message=MESSAGES[status], iterations=iterations,
         residual=sc.force(gz) if gz is not None else float('nan'),
         error_estimate=pz_norm * sc.length, energy=V, evaluations=evaluations,
-        solve_time=time.perf_counter() - t0, indefinite_steps=indefinite, hessian=Hz,
+        solve_time=time.perf_counter() - t0, indefinite_steps=indefinite,
+        first_correction=first * sc.length, hessian=Hz,
         stiffness_scale=sc.stiffness)
