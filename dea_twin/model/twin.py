@@ -21,7 +21,7 @@ import numpy as np
 from .activation import activation_from_voltage, check_activation, effective_de_stiffness
 from .energy import Energy
 from .errors import CommandError, EquilibriumError
-from .geometry import Geometry, Points
+from .geometry import BLOCK, Q_TH, Geometry, Points
 from .scene import Scene
 from .sensing import capacitance
 from .solver import SolveResult, minimize
@@ -33,6 +33,9 @@ COLD_START_ITERATIONS = 1000
 # larger than every other step the jump must be.
 SNAP_SUBSTEPS = 8
 SNAP_RATIO = 5.0
+# A warm solve that moved more than this many times its first Newton correction
+# is re-walked too (it may have left its basin).
+WALK_RATIO = 3.0
 
 
 @dataclass(frozen=True)
@@ -129,53 +132,57 @@ class Twin:
             a_old = self.state.activation
 
             def path(t: float, q: np.ndarray) -> State:
-                return self.solve(a_old + t * (a - a_old), q)
+                return self.solve(a_old + t * (a - a_old), q, voltage=v if t >= 1 else None)
 
             new = self._adopt(new, f'activation {np.round(a, 6).tolist()}' if v is None
                               else f'voltage {np.round(v, 3).tolist()}', path)
         return new
 
-    def _adopt(self, new: State, cause: str, path=None) -> State:
+    def _adopt(self, new: State, cause: str, path) -> State:
         """Make ``new`` the current state, recording a snap-through if one happened.
 
-        The warm start begins at a verified minimum. If the solve met negative
-        curvature on its way, that minimum may have ceased to exist (its branch
-        ended at a fold) and the state found lies on another branch. ``path(t, q)``,
-        when given, solves the command a fraction t of the way from the old one,
-        warm-started at q: the change is then re-walked in SNAP_SUBSTEPS warm
-        steps, and a snap-through is a step that meets negative curvature and
-        moves the spacers by more than SNAP_RATIO times any other step. The state
-        reached by the walk is the one adopted, as the hardware would get there.
-        Without a path (a scene change) a jump of more than a tenth of l_DE0 that
-        met negative curvature counts.
+        The warm start begins at a verified minimum. When the solve met negative
+        curvature, or went much further than its first Newton correction
+        predicted (more than WALK_RATIO times), the minimum it started from may
+        have ceased to exist (its branch ended at a fold), or the solve may have
+        left its basin. The change is then re-walked: ``path(t, q)`` solves it a
+        fraction t of the way, warm-started at q, in SNAP_SUBSTEPS steps, and the
+        state the walk reaches is adopted, as the hardware would get there. A
+        snap-through is a step of the walk that meets negative curvature and
+        moves the spacers more than SNAP_RATIO times any other step.
         """
         old = self.state
-        if new.result.indefinite_steps:
-            snap_at, walked = None, new
-            if path is not None:
-                states, q = [], old.q
-                for k in range(1, SNAP_SUBSTEPS + 1):
-                    st = path(k / SNAP_SUBSTEPS, q)
-                    if not st.ok:
-                        break
-                    states.append(st)
-                    q = st.q
-                else:
-                    moves = [float(np.max(np.abs(b.G - a.G)))
-                             for a, b in zip([old] + states[:-1], states)]
-                    k = int(np.argmax(moves))
-                    others = max([m for i, m in enumerate(moves) if i != k], default=0.0)
-                    if states[k].result.indefinite_steps and moves[k] > SNAP_RATIO * others:
-                        snap_at = k
-                    walked = states[-1]
-            jump = float(np.max(np.abs(walked.G - old.G)))
-            if (snap_at is not None or
-                    (path is None and jump > 0.1 * float(np.mean(self.scene.de_length)))):
-                snap = SnapThrough(cause, old.G.copy(), walked.G.copy(), jump)
+        r = new.result
+        dq = np.abs(new.q - old.q)
+        dq[Q_TH::BLOCK] *= self.scene.spacer_radius          # rotations as the arc r theta
+        moved = float(np.max(dq))
+        suspicious = r.indefinite_steps or moved > WALK_RATIO * r.first_correction + (
+            1e3 * self.scene.solver_tolerance * float(np.mean(self.scene.de_length)))
+        walk = self._walk(old, path) if suspicious else None
+        if walk is not None:
+            moves = [float(np.max(np.abs(b.G - a.G))) for a, b in zip([old] + walk[:-1], walk)]
+            k = int(np.argmax(moves))
+            others = max((m for i, m in enumerate(moves) if i != k), default=0.0)
+            new = walk[-1]
+            if walk[k].result.indefinite_steps and moves[k] > SNAP_RATIO * others:
+                snap = SnapThrough(cause, old.G.copy(), new.G.copy(),
+                                   float(np.max(np.abs(new.G - old.G))))
                 self.events.append(snap)
-                new = replace(walked, snap=snap)
+                new = replace(new, snap=snap)
         self.state = new
         return new
+
+    @staticmethod
+    def _walk(old: State, path) -> list[State] | None:
+        """The verified states of the re-walked change, or None if one step failed."""
+        states, q = [], old.q
+        for k in range(1, SNAP_SUBSTEPS + 1):
+            state = path(k / SNAP_SUBSTEPS, q)
+            if not state.ok:
+                return None
+            states.append(state)
+            q = state.q
+        return states
 
     def command(self, activation=None, voltage=None) -> tuple[np.ndarray, np.ndarray | None]:
         """Validate a command; returns (activation (N,), voltage (N,) or None)."""
@@ -232,13 +239,36 @@ class Twin:
                     raise EquilibriumError(f'commanded state not solved after reconfigure: '
                                            f'{new.message}', new.result)
             if same:
-                self._adopt(new, ', '.join(f'{k}={val!r}' for k, val in overrides.items()))
+                self._adopt(new, ', '.join(f'{k}={val!r}' for k, val in overrides.items()),
+                            self._scene_path(old[0], overrides, a, v))
+                if not np.any(a):
+                    self.reference = self.state    # the reference itself may have snapped
             else:
                 self.state = new
         except Exception:
             self.scene, self.geometry, self.reference, self.state = old
             raise
         return self.state
+
+    def _scene_path(self, old: Scene, overrides: dict, a: np.ndarray, v):
+        """path(t, q) for _adopt: the command solved on the scene a fraction t of the
+        way from ``old`` to the current one (numeric keys interpolated linearly)."""
+        def value_at(key, t):
+            start, end = np.asarray(getattr(old, key)), np.asarray(getattr(self.scene, key))
+            if start.dtype.kind not in 'fi' or start.shape != end.shape:
+                return overrides[key]
+            mid = start + t * (end - start)
+            return mid.tolist() if mid.ndim else float(mid)
+
+        def path(t: float, q: np.ndarray) -> State:
+            if t >= 1:
+                return self.solve(a, q, voltage=v)
+            scene = old.replace(**{k: value_at(k, t) for k in overrides})
+            k_de = effective_de_stiffness(a, scene)
+            result = self._minimize(Energy(Geometry(scene), k_de), q)
+            return self._state(result, a, None, self.reference.G[:, 1])
+
+        return path
 
     # -- internals ------------------------------------------------------------------
     def _solve_reference(self, q0: np.ndarray | None) -> State:
