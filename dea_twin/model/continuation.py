@@ -250,11 +250,10 @@ def _branch(par, scene, sc, start, span, points, events) -> Branch:
     lam = np.array([start + mu * span for mu, _, _ in points])
     q = np.array([z * sc.s for _, z, _ in points])
     eig = np.array([np.linalg.eigvalsh(H)[0] for _, _, H in points]) * sc.stiffness
-    G, theta = [], []
-    for k, (mu, z, _) in enumerate(points):
-        pts = par.energy_at(lam[k]).geometry.points(q[k])
-        G.append(pts.G)
-        theta.append(pts.theta)
+    # G and theta are coordinates of q, whatever the parameter does to the anchors.
+    geometry = Geometry(par.start_scene(start))
+    pts = [geometry.points(qk) for qk in q]
+    G, theta = [p.G for p in pts], [p.theta for p in pts]
     stable = eig > 0
     for e in events:
         if e.kind == 'domain edge':

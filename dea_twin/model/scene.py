@@ -204,7 +204,7 @@ class Scene:
         n = int(_check_number(KEY_BY_NAME['taxels'], full['taxels']))
         values = {k.name: _broadcast(k, full[k.name], n) for k in KEYS if k.name != 'taxels'}
         values['max_iterations'] = int(values['max_iterations'])
-        for name, v in values.items():
+        for v in values.values():
             if isinstance(v, np.ndarray):
                 v.setflags(write=False)
         return cls(n=n, params=MappingProxyType(full), source=source, **values)

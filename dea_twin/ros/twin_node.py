@@ -31,7 +31,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from ..model.errors import CommandError, DeaTwinError, SceneError
+from ..model.errors import CommandError, DeaTwinError
 from ..model.scene import KEY_BY_NAME, KEYS, NODE_NAME, Scene
 from ..model.twin import State, Twin
 from . import convert

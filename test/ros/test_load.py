@@ -8,7 +8,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 from conftest import SCENE, diag_values
 from helpers import assert_allclose
 
