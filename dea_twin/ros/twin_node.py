@@ -205,7 +205,10 @@ class TwinNode(Node):
                 continue
             with self._cond:
                 self._counters.solved += 1
-                if state.ok:
+                if state.ok and state.snap is not None:
+                    self._set_health('OK', f'snap-through: the spacers jumped '
+                                           f'{state.snap.jump * 1e3:.3g} mm to another stable branch')
+                elif state.ok:
                     self._set_health('OK', f'solved in {state.iterations} iterations')
                 else:
                     self._counters.failed += 1
@@ -254,6 +257,7 @@ class TwinNode(Node):
                 'commands_coalesced': c.coalesced, 'commands_refused': c.refused,
                 'commands_pending': int(self._pending is not None),
                 'solves_failed': c.failed, 'reconfigured': c.reconfigured,
+                'snap_throughs': len(self._twin.events),
                 'last_error': self._last_error,
             }
             level, summary = self._level, self._summary
