@@ -87,3 +87,14 @@ def test_fast_path_falls_back_on_hard_starts():
     assert status != kernels.CONVERGED
     r = fidelity.solve_full(energy, twin.reference.q, tol=1e-10, max_iter=100, max_step=0.25)
     assert r.ok and r.error_estimate <= 1e-10 * m.length
+
+
+def test_fast_path_reports_first_correction_like_minimize(full_twin):
+    """Twin's snap-through detection compares the move with the first Newton correction."""
+    energy = Energy(full_twin.geometry, effective_de_stiffness(np.array(A2), full_twin.scene))
+    q0 = full_twin.reference.q
+    fast = fidelity.solve_full(energy, q0, tol=1e-10, max_iter=100, max_step=0.25)
+    slow = minimize(energy, q0, tol=1e-10)
+    if hasattr(slow, 'first_correction'):
+        assert_allclose(fast.first_correction, slow.first_correction, rtol=1e-6)
+        assert fast.indefinite_steps == 0

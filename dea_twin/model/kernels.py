@@ -116,16 +116,17 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     """Compiled plain-Newton warm start; see the module docstring.
 
     Returns (status, q, iterations, evaluations, V, gz (n,), Hz band (11, n),
-    largest scaled Newton correction at q).
+    largest scaled Newton correction at q, the same at q0 (inf: not positive definite)).
     """
     p = packed(energy)
     q = np.array(q0, dtype=float)
     gz = np.empty(p.n)
     HzT = np.empty((p.n, 11))
-    out = np.zeros(4)
+    out = np.zeros(5)
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, p.k, p.l0, p.r, p.H,
                      p.kF, p.HF, p.gg, p.clamp, p.has_frame, p.has_gravity, gz, HzT, out)
-    return status, q, int(out[0]), int(out[1]), float(out[2]), gz, HzT.T, float(out[3])
+    return (status, q, int(out[0]), int(out[1]), float(out[2]), gz, HzT.T, float(out[3]),
+            float(out[4]))
 
 
 def _jit(f):
@@ -374,6 +375,7 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
     iterations = 0
     status = -1
     pn = np.inf
+    out[4] = np.inf
     while True:
         if not np.isfinite(V):
             status = 4
@@ -395,6 +397,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         if not np.isfinite(pn):
             status = 4
             break
+        if evaluations == 1:
+            out[4] = pn                            # the first Newton correction, at q0
         if pn <= tol:
             status = 0
             break
