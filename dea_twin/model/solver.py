@@ -241,9 +241,9 @@ def trust_region_step(Hz: np.ndarray, gz: np.ndarray, radius: float, norm_scale:
         p = cho_solve_banded((factor, False), -gz, check_finite=False)
         if np.linalg.norm(p) <= delta:
             return p
-        lo, mu, R = 0.0, 0.0, factor
+        mu, R = 0.0, factor
     else:
-        lo, mu, R = _positive_shift(Hz)
+        _, mu, R = _positive_shift(Hz)
     mu_floor = mu if factor is None else 0.0
     for _ in range(50):
         p = cho_solve_banded((R, False), -gz, check_finite=False)
