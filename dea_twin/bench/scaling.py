@@ -27,19 +27,21 @@ def measure(n: int, updates: int = 20) -> dict:
     cold = time.perf_counter() - t0
     twin.update(activation=np.zeros(n))          # compiles / warms caches
     g = np.random.default_rng(0)
-    upd, sol, its, worst = [], [], [], 0.0
+    upd, sol, its, worst, failed = [], [], [], 0.0, 0
     for k in range(updates):
         a = np.zeros(n)
         a[g.integers(n)] = g.uniform(0.2, 1.0)
         t0 = time.perf_counter()
         s = twin.update(activation=a)
         upd.append(time.perf_counter() - t0)
-        if not s.ok:
-            raise RuntimeError(f'N={n}: update {k} not verified: {s.message}')
+        if not s.ok:           # counted and reported, never hidden
+            failed += 1
+            print(f'N={n}: update {k} not verified: {s.message}', file=sys.stderr)
+            continue
         sol.append(s.solve_time)
         its.append(s.iterations)
         worst = max(worst, s.result.error_estimate)
-    return {'taxels': n, 'coordinates': 9 * n - 2, 'cold_s': cold,
+    return {'taxels': n, 'coordinates': 9 * n - 2, 'cold_s': cold, 'failed': failed,
             'update_ms': statistics.median(upd) * 1e3, 'solve_ms': statistics.median(sol) * 1e3,
             'iterations': statistics.median(its), 'error_estimate_max_m': worst,
             'peak_rss_mb': peak_rss_mb()}

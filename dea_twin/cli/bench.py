@@ -225,12 +225,13 @@ def _markdown(report, wp_md, rows, sl_u, sl_s, lat, targets, quick) -> str:
     s.append('## Scaling (warm update, one taxel activated, one fresh process per N)\n')
     s.append('![scaling](bench_scaling.png)\n')
     s.append('| N | coordinates | cold start [s] | warm update [ms] | solver [ms] | iterations '
-             '| max error estimate [m] | peak RSS [MB] |')
-    s.append('|---:|---:|---:|---:|---:|---:|---:|---:|')
+             '| max error estimate [m] | peak RSS [MB] | updates not verified |')
+    s.append('|---:|---:|---:|---:|---:|---:|---:|---:|---:|')
     for r in rows:
         s.append(f"| {r['taxels']} | {r['coordinates']} | {r['cold_s']:.3g} | "
                  f"{r['update_ms']:.3g} | {r['solve_ms']:.3g} | {r['iterations']:g} | "
-                 f"{r['error_estimate_max_m']:.1e} | {r['peak_rss_mb']:.0f} |")
+                 f"{r['error_estimate_max_m']:.1e} | {r['peak_rss_mb']:.0f} | "
+                 f"{r.get('failed', 0)} |")
     s.append(f'\nLog-log slope over N >= 100: {sl_u:.2f} (whole update), {sl_s:.2f} (solver). '
              'Scenes: `dea_twin.bench.core.scene_for(N)` (per-segment pre-stretch kept, gravity '
              'off for N > 3: a long array under gravity tips over).\n')

@@ -5,7 +5,7 @@
     compiled backend a warm start first tries plain Newton steps in one compiled
     call (:func:`dea_twin.model.kernels.newton_solve`); anything that needs a trust
     region (an indefinite Hessian, a long step, a rising energy) falls back to
-    :func:`dea_twin.model.solver.minimize`. Either way the state is certified the
+    :func:`dea_twin.model.solver.minimize` from the same start. Either way the state is certified the
     same way: Cholesky of the unshifted Hessian at the returned point and a largest
     Newton correction <= tol.
 ``'linear'``
@@ -101,10 +101,10 @@ def solve_full(energy: Energy, q0: np.ndarray, *, tol: float, max_iter: int, max
     status, q, it, ev, V, gz, Hz, pn, first = kernels.newton_solve(
         energy, q0, m.s, m.e_ref, m.norm_scale, tol, max_iter, max_step)
     if status != CONVERGED:
-        r = minimize(energy, q if status == kernels.FALLBACK else q0, tol=tol,
-                     max_iter=max_iter, max_step=max_step)
-        extra = {'first_correction': first * m.length} if (
-            it and _HAS_FIRST and np.isfinite(first)) else {}
+        # The trust-region solver from the same start: the fallback is exactly the
+        # solver the project had without the fast path (its iterations are added).
+        r = minimize(energy, q0, tol=tol, max_iter=max_iter, max_step=max_step)
+        extra = {}
         return dataclasses.replace(r, iterations=r.iterations + it,
                                    evaluations=r.evaluations + ev,
                                    solve_time=time.perf_counter() - t0, **extra)
