@@ -283,12 +283,20 @@ the neglect checked.
   and the 3-4 Newton iterations are the work; a `Twin.update` adds the Python of
   command validation, `State` (points, strokes, capacitance): ~0.15 ms in total. scipy's
   hybr calling the same compiled energy needs ~8-15 function evaluations plus one dense
-  Jacobian and MINPACK's O(n^2) updates; it is 5-10x slower than the project's solve,
-  25-50x slower when it calls the numpy energy. The 50x target is met only against the
-  numpy-backed hybr (where the table says so).
+  Jacobian and MINPACK's O(n^2) updates. Against it the compiled solve is ~5x faster,
+  against hybr calling the numpy energy ~30-40x (table above): the 50x target is not
+  reached. What is left in the 15 us is the compiled loop itself (3 Newton steps + the
+  certificate's factorisation, ~4 evaluations) and ~7 us of Python around it (the
+  SolveResult, the scaling lookup).
 * N = 10 000 (n = 89 998): each Newton iteration is one evaluation (~3 ms), one banded
   Cholesky (~7 ms) and two triangular solves (~3 ms), memory-bandwidth bound (the band
   and its factor are 7 MB each, beyond the cache); the certificate needs a factorisation
-  at the answer, so a 3-iteration update costs 4 factorisations. The slope stays ~1.
+  at the answer, so a 3-iteration update costs 4 factorisations: ~90 ms, not 50 ms. The
+  slope stays ~1. One update in 20 at N = 10 000 ends unverified (the trust-region
+  solver's radius collapses at the rounding level of V, MODEL.md section 8; the fast
+  path gives up there too): it is counted in the table, never published as verified.
+* Node latency: the twin's path is the echo node's plus one `Twin.update` (~0.2 ms at
+  N = 3) and five published topics per state; the p50 ratio is bound by that Python
+  work in the rclpy callback and solver thread, not by the solve.
 * Memory is O(N): no dense matrix on the large-N path (the band is (11, n)).
 """
