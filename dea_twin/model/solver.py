@@ -58,6 +58,9 @@ STEP_TOO_SMALL = 2
 SADDLE = 3
 NOT_FINITE = 4
 
+# The statuses of a solve that failed (as opposed to one unverified by design).
+FAILURES = (MAX_ITERATIONS, STEP_TOO_SMALL, SADDLE, NOT_FINITE)
+
 MESSAGES = {
     CONVERGED: 'converged to a verified minimum',
     MAX_ITERATIONS: 'iteration limit reached before convergence',
@@ -324,7 +327,8 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
         q_try = energy.geometry.step(q, sc.s * pz)
         V_try, g_try, band_try = energy.evaluate(q_try)
         evaluations += 1
-        noise = 1e3 * _EPS * (abs(V) + sc.energy) / sc.energy
+        # Rounding level of V: a sum of O(n) terms, each rounded relative to |V|.
+        noise = (1e3 + energy.n) * _EPS * (abs(V) + sc.energy) / sc.energy
         actual = (V - V_try) / sc.energy
         if not np.isfinite(V_try):
             accept, rho = False, -1.0
@@ -332,10 +336,15 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
             rho = actual / predicted
             accept = rho > _ETA
         else:
-            # Below V's rounding: judge by the gradient, V not rising past its rounding.
+            # Below V's rounding: V cannot judge the step. Accept a full Newton step
+            # of a positive-definite Hessian (the quadratic model is then reliable
+            # and its decrease is below what V can resolve), or any step that lowers
+            # the scaled gradient; V must not rise past its rounding either way.
             rho = 1.0
+            newton_step = factor is not None and step < 0.999 * radius
             accept = (actual > -10 * noise and np.all(np.isfinite(g_try)) and
-                      np.max(np.abs(sc.gradient(g_try))) < np.max(np.abs(gz)))
+                      (newton_step or
+                       np.max(np.abs(sc.gradient(g_try))) < np.max(np.abs(gz))))
         if rho < 0.25 or not accept:
             radius = 0.25 * min(radius, step)
         elif rho > 0.75 and step > 0.8 * radius:

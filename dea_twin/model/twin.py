@@ -24,7 +24,8 @@ from .errors import CommandError, EquilibriumError
 from .geometry import BLOCK, Q_TH, Geometry, Points
 from .scene import Scene
 from .sensing import capacitance
-from .solver import SolveResult, minimize
+from .solver import (FAILURES as SOLVER_FAILURES, SolveResult,
+                     minimize)
 
 # Iteration budget of one load step of the cold start: a step that passes a fold
 # (a long array tipping over) travels far, unlike a warm update.
@@ -123,8 +124,10 @@ class Twin:
         """
         a, v = self.command(activation, voltage)
         new = self.solve(a, self.state.q, voltage=v)
-        if not new.ok and self.state is not self.reference:
+        if (not new.ok and new.status in SOLVER_FAILURES
+                and self.state is not self.reference):
             # Second try from the reference, which is also on the physical branch.
+            # (Not for a state that is unverified by design, e.g. fidelity 'linear'.)
             retry = self.solve(a, self.reference.q, voltage=v)
             if retry.ok:
                 new = retry
