@@ -292,9 +292,10 @@ the neglect checked.
   Cholesky (~7 ms) and two triangular solves (~3 ms), memory-bandwidth bound (the band
   and its factor are 7 MB each, beyond the cache); the certificate needs a factorisation
   at the answer, so a 3-iteration update costs 4 factorisations: ~90 ms, not 50 ms. The
-  slope stays ~1. One update in 20 at N = 10 000 ends unverified (the trust-region
-  solver's radius collapses at the rounding level of V, MODEL.md section 8; the fast
-  path gives up there too): it is counted in the table, never published as verified.
+  slope stays ~1. An update the compiled fast path cannot finish (it takes plain
+  Newton steps only) is restarted by the trust-region solver from the same start;
+  the column "updates not verified" counts any that end unverified (never published
+  as verified).
 * Node latency: the twin's path is the echo node's plus one `Twin.update` (~0.2 ms at
   N = 3) and five published topics per state; the p50 ratio is bound by that Python
   work in the rclpy callback and solver thread, not by the solve.
