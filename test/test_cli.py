@@ -90,3 +90,14 @@ def test_sweep_writes_csv_and_figure(capsys, tmp_path, monkeypatch):
     assert {r[1] for r in rows[1:]} == {'2', '3'}
     png = (tmp_path / 'bias_stiffness.png').read_bytes()
     assert png[:8] == b'\x89PNG\r\n\x1a\n' and len(png) > 10_000
+
+
+def test_core_and_solver_cli_never_import_rclpy():
+    """The pure core (dea_twin.model) and the non-ROS subcommands stay free of rclpy."""
+    code = ('import sys, dea_twin, dea_twin.model.continuation, dea_twin.model.studies\n'
+            'from dea_twin.cli import main\n'
+            'main(["solve", "config/three_taxel.yaml", "--json"])\n'
+            'bad = sorted(m for m in sys.modules if m.split(".")[0] in ("rclpy", "rosidl_runtime_py"))\n'
+            'assert not bad, bad\n')
+    p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr

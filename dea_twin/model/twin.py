@@ -97,9 +97,9 @@ class State:
 class Twin:
     """A DEA array with a current verified equilibrium.
 
-    scene: a validated :class:`Scene`. max_step: largest Newton step, in units of
-    the mean l_DE0. Raises :class:`EquilibriumError` when the reference state (c)
-    cannot be solved.
+    scene: a validated :class:`Scene`. max_step: the solver's initial trust radius (RMS
+    over taxels), in units of the mean l_DE0. Raises :class:`EquilibriumError` when the
+    reference state (c) cannot be solved.
     """
 
     def __init__(self, scene: Scene, *, max_step: float = 0.25):
