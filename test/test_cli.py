@@ -101,3 +101,28 @@ def test_core_and_solver_cli_never_import_rclpy():
             'assert not bad, bad\n')
     p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
+
+
+def test_trace_writes_branch_csv_and_figure(capsys, tmp_path):
+    code, out, _ = run(capsys, 'trace', 'config/bistable_one_taxel.yaml', 'bias_free_length',
+                       '0.008', '0.022', '-o', str(tmp_path))
+    assert code == 0 and 'fold at bias_free_length = 0.0193' in out
+    with open(tmp_path / 'trace.csv') as f:
+        rows = list(csv.reader(f))
+    assert rows[0][:4] == ['bias_free_length', 'stable', 'min_eigenvalue', 'G1y']
+    stable = [r[1] for r in rows[1:]]
+    assert '1' in stable and '0' in stable            # both parts of the branch
+    assert (tmp_path / 'trace.png').read_bytes()[:4] == b'\x89PNG'
+
+
+@pytest.mark.parametrize('argv, words', [
+    (['trace', SCENE, 'nonsense', '0', '1', '-o', '/tmp/unused'], ["'nonsense'"]),
+    (['trace', SCENE, 'voltage', '0', '1', '-o', '/tmp/unused'], ["'voltage:2'"]),
+    (['trace', SCENE, 'voltage:9', '0', '1', '-o', '/tmp/unused'], ['taxel 9']),
+    (['trace', SCENE, 'bias_stiffness', '1', '1', '-o', '/tmp/unused'], ['two different']),
+])
+def test_trace_bad_input_is_one_line(capsys, argv, words):
+    code, _, err = run(capsys, *argv)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    for w in words:
+        assert w in err
