@@ -56,6 +56,9 @@ from .solver import CONVERGED, SolveResult, Scaling, minimize
 LEVELS = ('full', 'linear', 'reduced', 'auto')
 LINEARISED = 5
 REDUCED_UNVERIFIED = 6
+# Statuses of states that are unverified by design (an approximation the scene asked
+# for), as opposed to a failed solve: shown, flagged, never adopted as twin.state.
+APPROXIMATE = (LINEARISED, REDUCED_UNVERIFIED)
 MESSAGES = {
     LINEARISED: 'linearised update: one tangent step from the last equilibrium, not a verified '
                 'equilibrium',

@@ -32,6 +32,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from ..model.errors import CommandError, DeaTwinError
+from ..model.fidelity import APPROXIMATE
 from ..model.scene import KEY_BY_NAME, KEYS, NODE_NAME, Scene
 from ..model.twin import State, Twin
 from . import convert
@@ -100,7 +101,8 @@ class TwinNode(Node):
         self._solver = threading.Thread(target=self._solve_loop, name='dea_twin_solver',
                                         daemon=True)
         self._solver.start()
-        self._publish_state(self._twin.state)
+        self._shown = self._twin.state      # what the heartbeat repeats
+        self._publish_state(self._shown)
         self.get_logger().info(
             f'{scene.n} taxels, reference solved in {self._twin.reference.iterations} iterations; '
             f'commands on {self.resolve_topic_name("~/activation")}')
@@ -135,6 +137,7 @@ class TwinNode(Node):
             self._heartbeat.cancel()
             self.destroy_timer(self._heartbeat)
             self._heartbeat = self.create_timer(1.0 / rate, self._on_heartbeat)
+        self._shown = state
         self._publish_state(state)
         return SetParametersResult(successful=True)
 
@@ -214,6 +217,9 @@ class TwinNode(Node):
                                            f'{state.snap.jump * 1e3:.3g} mm to another stable branch')
                 elif state.ok:
                     self._set_health('OK', f'solved in {state.iterations} iterations')
+                elif state.status in APPROXIMATE:
+                    self._set_health('WARN', f'not a verified equilibrium: {state.message} '
+                                             f"(fidelity '{self._twin.scene.fidelity}')")
                 else:
                     self._counters.failed += 1
                     why = (f'solve failed ({state.status}): {state.message}; '
@@ -221,7 +227,10 @@ class TwinNode(Node):
                     self._set_health('ERROR', why, error=why)
             self._last_solve = state
             try:
-                if state.ok:
+                if state.ok or state.status in APPROXIMATE:
+                    # An approximation the scene asked for is shown, flagged WARN in
+                    # /diagnostics; a failed solve never is.
+                    self._shown = state
                     self._publish_state(state)
                 else:
                     self.get_logger().error(self._summary, throttle_duration_sec=1.0)
@@ -238,10 +247,11 @@ class TwinNode(Node):
             self._last_error = error
 
     def _on_heartbeat(self) -> None:
-        self._publish_state(self._twin.state)
+        self._publish_state(self._shown)
 
     def _publish_state(self, state: State) -> None:
-        """Publish a verified state on every output topic, then diagnostics."""
+        """Publish a state (verified, or an approximation flagged in the diagnostics) on
+        every output topic, then diagnostics."""
         stamp = self.get_clock().now().to_msg()
         self._pub_poses.publish(convert.pose_array(state, stamp))
         self._pub_strokes.publish(convert.array_msg(state.stroke))

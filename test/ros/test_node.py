@@ -252,3 +252,27 @@ def test_failed_solve_is_not_published(procs, probe):
     assert len(side.strokes) > n_before          # heartbeats go on ...
     for msg in side.strokes[n_before:]:          # ... with the previous state only
         assert list(msg.data) == before
+
+
+def test_linear_fidelity_is_published_flagged_not_verified(procs, probe):
+    """fidelity 'linear' (one tangent step, for high command rates): the node shows
+    the step's state, flags it WARN in /diagnostics, and keeps the verified state."""
+    procs.twin()
+    side = Twinside(probe)
+    side.wait_ready()
+    setp = probe.node.create_client(SetParameters, '/dea_twin/set_parameters')
+    res = _call(probe, setp, SetParameters.Request(parameters=[ParameterMsg(
+        name='fidelity', value=ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                              string_value='linear'))]))
+    assert res.results[0].successful, res.results[0].reason
+    side.wait_counter('reconfigured', 1)
+    side.activation.publish(Float64MultiArray(data=[0.0, 1.0, 0.0]))
+    side.wait_counter('commands_solved', 1)
+    side.settle()
+    twin = dea_twin.Twin(dea_twin.load_scene(SCENE, fidelity='linear'))
+    linear = twin.update(activation=[0.0, 1.0, 0.0])
+    assert not linear.ok and twin.state is twin.reference
+    assert_allclose(side.strokes[-1].data, linear.stroke, rtol=0, atol=ATOL_M)
+    status = side.diag[-1].status[0]
+    assert status.level == DiagnosticStatus.WARN and 'not a verified equilibrium' in status.message
+    assert int(side.counters()['solves_failed']) == 0
