@@ -28,6 +28,7 @@ states are reported as verified, only how fast the easy ones are found.
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy as np
 
@@ -124,9 +125,28 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     HzT = np.empty((p.n, 11))
     out = np.zeros(5)
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, p.k, p.l0, p.r, p.H,
-                     p.kF, p.HF, p.gg, p.clamp, p.has_frame, p.has_gravity, gz, HzT, out)
+                     p.kF, p.HF, p.gg, p.clamp, p.has_frame, p.has_gravity, gz, HzT, out,
+                     *_scratch(p.n))
     return (status, q, int(out[0]), int(out[1]), float(out[2]), gz, HzT.T, float(out[3]),
             float(out[4]))
+
+
+_local = threading.local()
+
+
+def _scratch(n: int) -> tuple:
+    """Work arrays of :func:`_newton` for n coordinates, kept per thread between calls.
+
+    Fresh (n, 11) arrays every call cost a page fault per 4 kB on first touch (~27 MB per
+    solve at N = 10 000). Nothing in them outlives a call: q, gz and Hz, which the caller
+    keeps, are allocated by :func:`newton_solve` each time. Only the last n is kept.
+    """
+    buf = getattr(_local, 'newton', None)
+    if buf is None or buf[0].shape[0] != n:
+        buf = _local.newton = (np.empty(n), np.empty((n, 11)), np.empty((n, 11)), np.empty(n),
+                               np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+                               np.empty((n, 11)))
+    return buf
 
 
 def _jit(f):
@@ -279,46 +299,97 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
 
 
 @_jit_fast
-def _cholesky(A, R, s, e_ref):
+def _cholesky(A, R, Hz, dinv, s, e_ref, y):
     """Banded Cholesky of the scaled matrix D A D / e_ref (D = diag(s)) = R^T R, on
-    transposed upper band storage (n, u + 1): A[j, u + i - j] = H[i, j]. False when not
-    positive definite. Up-looking (column j of R from the u columns before it, inner
-    loops over contiguous memory), the scaling applied on the fly: one pass over A."""
+    transposed upper band storage (n, u + 1), u = 10: A[j, u + i - j] = H[i, j]. False
+    when not positive definite. Right-looking (each pivot's column scaled by the
+    reciprocal of the pivot, then a rank-1 update of the u x u block after it), so the
+    dependency chain from one pivot to the next is a few operations long. The scaling is
+    applied on the fly as each row enters the active block: one pass over A, which also
+    writes the scaled matrix to Hz. dinv[j] = 1 / R[j, u] (for :func:`_cho_solve`).
+    Fused with the first triangular solve: y <- R^-T y, in place, column by column as the
+    pivots are found (the same operations as the first half of :func:`_cho_solve`); the
+    second half is :func:`_back_solve`."""
     n = A.shape[0]
-    u = A.shape[1] - 1
-    for j in range(n):
-        k0 = max(0, j - u)
-        sj = s[j] / e_ref
-        for i in range(k0, j + 1):
-            acc = A[j, u + i - j] * s[i] * sj
-            for kk in range(k0, i):
-                acc -= R[i, u + kk - i] * R[j, u + kk - j]
-            if i == j:
-                if not acc > 0.0:
-                    return False
-                R[j, u] = np.sqrt(acc)
-            else:
-                R[j, u + i - j] = acc / R[i, u]
-        for i in range(j - u, k0):      # zero the unused corner of the first columns
-            R[j, u + i - j] = 0.0
+    U = 10
+    l = np.zeros(U + 1)
+    for i in range(min(U, n)):          # the first rows, with their unused corner zeroed
+        si = s[i] / e_ref
+        for c in range(U + 1):
+            jc = i - U + c
+            v = A[i, c] * s[jc] * si if jc >= 0 else 0.0
+            R[i, c] = v
+            Hz[i, c] = v
+    for k in range(n):
+        if k + U < n:                   # row k + U enters the active block
+            i = k + U
+            si = s[i] / e_ref
+            for c in range(U + 1):
+                v = A[i, c] * s[k + c] * si
+                R[i, c] = v
+                Hz[i, c] = v
+        d = R[k, U]
+        if not d > 0.0:
+            return False
+        dk = np.sqrt(d)
+        R[k, U] = dk
+        inv = 1.0 / dk
+        dinv[k] = inv
+        if k + U < n:                   # the full band (constant loop bounds)
+            for a in range(1, U + 1):
+                la = R[k + a, U - a] * inv
+                R[k + a, U - a] = la
+                l[a] = la
+            yk = y[k] * inv
+            y[k] = yk
+            for a in range(1, U + 1):
+                y[k + a] -= l[a] * yk
+            for a in range(1, U + 1):
+                la = l[a]
+                for b in range(1, a + 1):
+                    R[k + a, U + b - a] -= la * l[b]
+        else:                           # the last U columns
+            m = n - 1 - k
+            for a in range(1, m + 1):
+                la = R[k + a, U - a] * inv
+                R[k + a, U - a] = la
+                l[a] = la
+            yk = y[k] * inv
+            y[k] = yk
+            for a in range(1, m + 1):
+                y[k + a] -= l[a] * yk
+            for a in range(1, m + 1):
+                la = l[a]
+                for b in range(1, a + 1):
+                    R[k + a, U + b - a] -= la * l[b]
     return True
 
 
 @_jit_fast
-def _cho_solve(R, b, x):
-    """x = (R^T R)^-1 b for a transposed upper band factor R (n, u + 1); b may be x."""
+def _cho_solve(R, dinv, x):
+    """x <- (R^T R)^-1 x, in place, for a factor R (n, u + 1) of :func:`_cholesky`, u = 10.
+    Both triangular solves are column-oriented (each solved entry updated into the next
+    u), so the chain from one entry to the next is one multiply-add."""
     n = R.shape[0]
-    u = R.shape[1] - 1
+    U = 10
     for j in range(n):                # R^T y = b
-        s = b[j]
-        for kk in range(max(0, j - u), j):
-            s -= R[j, u + kk - j] * x[kk]
-        x[j] = s / R[j, u]
-    for j in range(n - 1, -1, -1):    # R x = y
-        s = x[j]
-        for m in range(j + 1, min(n, j + u + 1)):
-            s -= R[m, u + j - m] * x[m]
-        x[j] = s / R[j, u]
+        xj = x[j] * dinv[j]
+        x[j] = xj
+        for a in range(1, min(U, n - 1 - j) + 1):
+            x[j + a] -= R[j + a, U - a] * xj
+    _back_solve(R, dinv, x)
+
+
+@_jit_fast
+def _back_solve(R, dinv, x):
+    """x <- R^-1 x, in place (the second half of :func:`_cho_solve`)."""
+    n = R.shape[0]
+    U = 10
+    for m in range(n - 1, -1, -1):    # R x = y
+        xm = x[m] * dinv[m]
+        x[m] = xm
+        for a in range(1, min(U, m) + 1):
+            x[m - a] -= R[m, U - a] * xm
 
 
 @_jit
@@ -358,18 +429,11 @@ def _arc_step(q, dq, Hb, q_new):
 
 @_jit
 def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, HF, gg, clamp,
-            has_frame, has_gravity, gz, Hz, out):
-    # Hz: (n, 11) transposed scaled band, filled at the returned point
+            has_frame, has_gravity, gz, Hz, out, g, band, R, dinv, p, dq, q_try, g_try, b_try):
+    # Hz: (n, 11) transposed scaled band, filled at the returned point. g .. b_try: work
+    # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read.
     n = q.shape[0]
     eps = 2.220446049250313e-16
-    g = np.empty(n)
-    band = np.empty((n, 11))
-    R = np.empty((n, 11))
-    p = np.empty(n)
-    dq = np.empty(n)
-    q_try = np.empty(n)
-    g_try = np.empty(n)
-    b_try = np.empty((n, 11))
     V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
     evaluations = 1
     iterations = 0
@@ -382,11 +446,11 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
             break
         for j in range(n):
             gz[j] = g[j] * s[j] / e_ref
-        if not _cholesky(band, R, s, e_ref):
-            break                                  # indefinite: the trust region's job
         for j in range(n):
             p[j] = -gz[j]
-        _cho_solve(R, p, p)
+        if not _cholesky(band, R, Hz, dinv, s, e_ref, p):      # p <- R^-T p on the way
+            break                                  # indefinite: the trust region's job
+        _back_solve(R, dinv, p)                    # p = -(R^T R)^-1 gz
         pn = 0.0
         p2 = 0.0
         gmax = 0.0
@@ -431,7 +495,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         g, g_try = g_try, g
         band, b_try = b_try, band
         V = V_try
-    _scale(g, band, s, e_ref, gz, Hz)
+    if status != 0:
+        _scale(g, band, s, e_ref, gz, Hz)          # converged: gz and Hz are those at q
     out[0] = iterations
     out[1] = evaluations
     out[2] = V
