@@ -185,7 +185,9 @@ class Geometry:
         return Points(A=X[:, [AX, AY]], B=X[:, [BX, BY]], C=G - r * c, D=G + r * c,
                       E=X[:, [EX, EY]], F=X[:, [FX, FY]], G=G, theta=th)
 
-    def de_lengths(self, q: np.ndarray) -> np.ndarray:
-        """(N, 2) DE segment lengths l_DE,i1 = |C_i - B_i|, l_DE,i2 = |E_i - D_i| [m]."""
-        p = self.points(q)
+    def de_lengths(self, q: np.ndarray, points: Points | None = None) -> np.ndarray:
+        """(N, 2) DE segment lengths l_DE,i1 = |C_i - B_i|, l_DE,i2 = |E_i - D_i| [m].
+
+        points: ``self.points(q)`` when the caller has it already (not recomputed)."""
+        p = self.points(q) if points is None else points
         return np.column_stack([np.hypot(*(p.C - p.B).T), np.hypot(*(p.E - p.D).T)])

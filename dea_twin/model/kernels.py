@@ -143,9 +143,8 @@ def _scratch(n: int) -> tuple:
     """
     buf = getattr(_local, 'newton', None)
     if buf is None or buf[0].shape[0] != n:
-        buf = _local.newton = (np.empty(n), np.empty((n, 11)), np.empty((n, 11)), np.empty(n),
-                               np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-                               np.empty((n, 11)))
+        buf = _local.newton = (np.empty(n), np.empty((n, 11)), np.empty(n), np.empty(n),
+                               np.empty(n), np.empty(n), np.empty(n), np.empty((n, 11)))
     return buf
 
 
@@ -280,7 +279,11 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
             for a in range(11):
                 if idx[a] >= 0:
                     g[idx[a]] += gl[a]
-        if order >= 2:
+        if order >= 2 and 0 < i < N - 1:    # interior taxel: idx[a] = base + a, all free
+            for a in range(11):
+                for b in range(a, 11):
+                    bT[base + b, u + a - b] += Hl[a, b]
+        elif order >= 2:
             for a in range(11):
                 ia = idx[a]
                 if ia < 0:
@@ -306,7 +309,8 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
     reciprocal of the pivot, then a rank-1 update of the u x u block after it), so the
     dependency chain from one pivot to the next is a few operations long. The scaling is
     applied on the fly as each row enters the active block: one pass over A, which also
-    writes the scaled matrix to Hz. dinv[j] = 1 / R[j, u] (for :func:`_cho_solve`).
+    writes the scaled matrix to Hz. R may be A (factorised in place: each entry of A is
+    read before it is overwritten). dinv[j] = 1 / R[j, u] (for :func:`_cho_solve`).
     Fused with the first triangular solve: y <- R^-T y, in place, column by column as the
     pivots are found (the same operations as the first half of :func:`_cho_solve`); the
     second half is :func:`_back_solve`."""
@@ -429,9 +433,10 @@ def _arc_step(q, dq, Hb, q_new):
 
 @_jit
 def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, HF, gg, clamp,
-            has_frame, has_gravity, gz, Hz, out, g, band, R, dinv, p, dq, q_try, g_try, b_try):
+            has_frame, has_gravity, gz, Hz, out, g, band, dinv, p, dq, q_try, g_try, b_try):
     # Hz: (n, 11) transposed scaled band, filled at the returned point. g .. b_try: work
-    # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read.
+    # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read. The band
+    # is factorised in place (a smaller working set than a separate factor).
     n = q.shape[0]
     eps = 2.220446049250313e-16
     V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
@@ -448,9 +453,9 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
             gz[j] = g[j] * s[j] / e_ref
         for j in range(n):
             p[j] = -gz[j]
-        if not _cholesky(band, R, Hz, dinv, s, e_ref, p):      # p <- R^-T p on the way
+        if not _cholesky(band, band, Hz, dinv, s, e_ref, p):   # p <- R^-T p on the way
             break                                  # indefinite: the trust region's job
-        _back_solve(R, dinv, p)                    # p = -(R^T R)^-1 gz
+        _back_solve(band, dinv, p)                    # p = -(R^T R)^-1 gz
         pn = 0.0
         p2 = 0.0
         gmax = 0.0
@@ -495,8 +500,10 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         g, g_try = g_try, g
         band, b_try = b_try, band
         V = V_try
-    if status != 0:
-        _scale(g, band, s, e_ref, gz, Hz)          # converged: gz and Hz are those at q
+    if status != 0:     # converged: gz and Hz are those at q; else band may be factorised
+        if np.isfinite(V):
+            _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
+        _scale(g, band, s, e_ref, gz, Hz)
     out[0] = iterations
     out[1] = evaluations
     out[2] = V

@@ -326,4 +326,4 @@ class Twin:
         pts = self.geometry.points(result.x)
         return State(q=result.x, activation=activation, voltage=voltage, result=result,
                      points=pts, stroke=pts.G[:, 1] - reference_y,
-                     capacitance=capacitance(self.scene, self.geometry.de_lengths(result.x)))
+                     capacitance=capacitance(self.scene, self.geometry.de_lengths(result.x, pts)))
