@@ -277,8 +277,9 @@ the neglect checked.
 * The energy, gradient and band Hessian are one compiled loop over the taxels
   (`dea_twin/model/kernels.py`, numba; ~30x faster than the batched numpy path at N = 3,
   ~30x at N = 10 000), and a warm update is one compiled call that runs the Newton
-  iterations with its own banded Cholesky (transposed band storage, up-looking,
-  ~2x faster than LAPACK `dpbtrf` on the (11, n) layout here).
+  iterations with its own banded Cholesky (transposed band storage, right-looking with
+  reciprocal pivots, the band factorised in place and the forward solve fused into it;
+  ~2x faster than LAPACK `dpbtrf` on the (11, n) layout here, scaling included).
 * N = 3: the compiled solve is ~15 us, of which the certificate's last factorisation
   and the 3-4 Newton iterations are the work; a `Twin.update` adds the Python of
   command validation, `State` (points, strokes, capacitance): ~0.15 ms in total. scipy's
@@ -288,11 +289,13 @@ the neglect checked.
   reached. What is left in the 15 us is the compiled loop itself (3 Newton steps + the
   certificate's factorisation, ~4 evaluations) and ~7 us of Python around it (the
   SolveResult, the scaling lookup).
-* N = 10 000 (n = 89 998): each Newton iteration is one evaluation (~3 ms), one banded
-  Cholesky (~7 ms) and two triangular solves (~3 ms), memory-bandwidth bound (the band
-  and its factor are 7 MB each, beyond the cache); the certificate needs a factorisation
-  at the answer, so a 3-iteration update costs 4 factorisations: ~90 ms, not 50 ms. The
-  slope stays ~1. An update the compiled fast path cannot finish (it takes plain
+* N = 10 000 (n = 89 998): each Newton iteration is one evaluation (~2 ms), one banded
+  Cholesky with the forward solve fused in (~3.5 ms) and the back solve (~1 ms), bound
+  by memory traffic (the band, 7 MB, is beyond the cache; it is factorised in place and
+  the work arrays are kept between calls, so no page faults). The certificate needs a
+  factorisation at the answer, so a k-iteration update costs k + 1 factorisations (the
+  median update takes 4 iterations: 5 evaluations and factorisations). The slope stays
+  ~1. An update the compiled fast path cannot finish (it takes plain
   Newton steps only) is restarted by the trust-region solver from the same start;
   the column "updates not verified" counts any that end unverified (never published
   as verified).

@@ -1,0 +1,64 @@
+"""The compiled banded Cholesky and triangular solves against LAPACK (scipy)."""
+
+import numpy as np
+import pytest
+from scipy.linalg import cho_solve_banded, cholesky_banded
+
+from dea_twin.model import kernels
+
+pytestmark = pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba not installed')
+U = 10
+
+
+def _spd_band(n, rng):
+    """A random SPD matrix of bandwidth U in LAPACK upper band storage (U + 1, n)."""
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(max(0, i - U // 2), i + 1):
+            L[i, j] = rng.normal()
+        L[i, i] = abs(L[i, i]) + 3.0      # well conditioned: the factor is well determined
+    A = L @ L.T
+    ab = np.zeros((U + 1, n))
+    for d in range(min(U, n - 1) + 1):
+        ab[U - d, d:] = np.diag(A, d)
+    return A, ab
+
+
+@pytest.mark.parametrize('n', [1, 5, 10, 11, 12, 25, 200])
+def test_cholesky_and_solve_match_lapack(n):
+    rng = np.random.default_rng(n)
+    A, ab = _spd_band(n, rng)
+    s = rng.uniform(0.5, 2.0, n)
+    e_ref = 3.0
+    Az = A * np.outer(s, s) / e_ref
+    abz = np.zeros_like(ab)
+    for d in range(min(U, n - 1) + 1):
+        abz[U - d, d:] = np.diag(Az, d)
+    b = rng.normal(size=n)
+    R = np.empty((n, U + 1))
+    Hz = np.empty((n, U + 1))
+    dinv = np.empty(n)
+    y = b.copy()
+    assert kernels._cholesky(np.ascontiguousarray(ab.T), R, Hz, dinv, s, e_ref, y)
+    np.testing.assert_allclose(Hz.T, abz, rtol=1e-14, atol=0)
+    ref = cholesky_banded(abz, lower=False)
+    np.testing.assert_allclose(R.T, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    x_ref = cho_solve_banded((ref, False), b)
+    kernels._back_solve(R, dinv, y)            # the fused forward solve, then back
+    np.testing.assert_allclose(y, x_ref, rtol=1e-10, atol=1e-12)
+    x = b.copy()
+    kernels._cho_solve(R, dinv, x)
+    np.testing.assert_allclose(x, x_ref, rtol=1e-10, atol=1e-12)
+    # in place (R is A), as _newton does
+    A_in = np.ascontiguousarray(ab.T).copy()
+    assert kernels._cholesky(A_in, A_in, Hz, dinv, s, e_ref, b.copy())
+    np.testing.assert_array_equal(A_in, R)
+
+
+def test_cholesky_rejects_indefinite():
+    n = 30
+    A, ab = _spd_band(n, np.random.default_rng(1))
+    ab[U, 17] = -1.0
+    out = np.empty((n, U + 1))
+    assert not kernels._cholesky(np.ascontiguousarray(ab.T), out, np.empty((n, U + 1)),
+                                 np.empty(n), np.ones(n), 1.0, np.zeros(n))
