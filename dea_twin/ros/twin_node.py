@@ -253,11 +253,20 @@ class TwinNode(Node):
         """Publish a state (verified, or an approximation flagged in the diagnostics) on
         every output topic, then diagnostics."""
         stamp = self.get_clock().now().to_msg()
-        self._pub_poses.publish(convert.pose_array(state, stamp))
-        self._pub_strokes.publish(convert.array_msg(state.stroke))
-        self._pub_joints.publish(convert.joint_states(state, stamp))
-        self._pub_capacitance.publish(convert.array_msg(state.capacitance))
-        self._pub_markers.publish(convert.markers(state, self._twin.geometry.bias_anchor, stamp))
+        # A topic nobody subscribes to is skipped: building and serialising its
+        # message (the markers above all) is most of the node's time per state.
+        # A subscriber that joins later has the state at the next heartbeat.
+        outputs = (
+            (self._pub_poses, lambda: convert.pose_array(state, stamp)),
+            (self._pub_strokes, lambda: convert.array_msg(state.stroke)),
+            (self._pub_joints, lambda: convert.joint_states(state, stamp)),
+            (self._pub_capacitance, lambda: convert.array_msg(state.capacitance)),
+            (self._pub_markers,
+             lambda: convert.markers(state, self._twin.geometry.bias_anchor, stamp)),
+        )
+        for pub, build in outputs:
+            if pub.get_subscription_count():
+                pub.publish(build())
         self._publish_diagnostics(getattr(self, '_last_solve', state))
 
     def _publish_diagnostics(self, state: State) -> None:
