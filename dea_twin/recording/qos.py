@@ -8,7 +8,7 @@ reliability 1 = reliable / 2 = best_effort, durability 1 = transient_local /
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import yaml
 
@@ -78,7 +78,3 @@ def parse_offered_qos_yaml(text: str) -> list[QosRecord]:
         except (KeyError, TypeError) as e:
             raise RecordingError(f'offered_qos_profiles entry {d!r} lacks {e}') from None
     return out
-
-
-def as_dict(p: QosRecord) -> dict:
-    return asdict(p)

@@ -14,7 +14,7 @@ from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
-from ..model.scene import GLOBAL, JUNCTION, KEYS, TAXEL, Key
+from ..model.scene import GLOBAL, JUNCTION, TAXEL, Key
 
 _RULE_TEXT = {
     'count': 'a whole number >= 1',
@@ -61,7 +61,3 @@ def to_scene_value(value: Any) -> Any:
     if hasattr(value, 'tolist'):
         return value.tolist()
     return value
-
-
-def declared_keys() -> tuple[Key, ...]:
-    return KEYS

@@ -13,8 +13,9 @@ from dea_twin.ros.topics import COMMAND_QOS, STATE_QOS, MARKER_QOS
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PoseArray  # noqa: E402
-from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
@@ -144,9 +145,14 @@ def _call(probe, client, request, timeout=10.0):
     return future.result()
 
 
-def _double(name: str, value: float) -> ParameterMsg:
-    return ParameterMsg(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
-                                                        double_value=value))
+def _param(name: str, value) -> ParameterMsg:
+    """A parameter message whose type follows the Python value (float, int, str)."""
+    return Parameter(name, value=value).to_parameter_msg()
+
+
+def _set_parameters(probe, client, name: str, value):
+    """One SetParameters call; returns its result (successful, reason)."""
+    return _call(probe, client, SetParameters.Request(parameters=[_param(name, value)])).results[0]
 
 
 def test_parameters_live_update_and_rejection(procs, probe):
@@ -161,20 +167,18 @@ def test_parameters_live_update_and_rejection(procs, probe):
     side.wait_counter('commands_solved', 1)
     twin.update(activation=[0.0, 1.0, 0.0])
 
-    res = _call(probe, setp, SetParameters.Request(parameters=[_double('bias_stiffness', 1e4)]))
+    res = _call(probe, setp, SetParameters.Request(parameters=[_param('bias_stiffness', 1e4)]))
     assert res.results[0].successful, res.results[0].reason
     side.wait_counter('reconfigured', 1)
     side.settle()
     assert_state_equal(side, twin.reconfigure(bias_stiffness=1e4))
 
-    bad = _call(probe, setp, SetParameters.Request(parameters=[_double('bias_stiffness', -5.0)]))
+    bad = _call(probe, setp, SetParameters.Request(parameters=[_param('bias_stiffness', -5.0)]))
     r = bad.results[0]
     assert not r.successful
     assert 'bias_stiffness' in r.reason and '-5' in r.reason, r.reason
 
-    ro = _call(probe, setp, SetParameters.Request(parameters=[ParameterMsg(
-        name='taxels', value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
-                                            integer_value=4))]))
+    ro = _call(probe, setp, SetParameters.Request(parameters=[_param('taxels', 4)]))
     assert not ro.results[0].successful and 'read-only' in ro.results[0].reason
 
     got = _call(probe, getp, GetParameters.Request(names=['bias_stiffness', 'taxels']))
@@ -230,16 +234,10 @@ def test_failed_solve_is_not_published(procs, probe):
     # Newton iteration: the reference (already converged) re-solves, a big command
     # cannot.
     setp = probe.node.create_client(SetParameters, '/dea_twin/set_parameters')
-    res = _call(probe, setp, SetParameters.Request(parameters=[ParameterMsg(
-        name='bias_stiffness', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
-                                                    double_value=1e3))]))
-    assert res.results[0].successful, res.results[0].reason
-    side.wait_counter('reconfigured', 1)
-    res = _call(probe, setp, SetParameters.Request(parameters=[ParameterMsg(
-        name='max_iterations', value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
-                                                    integer_value=1))]))
-    assert res.results[0].successful, res.results[0].reason
-    side.wait_counter('reconfigured', 2)
+    for k, (name, value) in enumerate([('bias_stiffness', 1e3), ('max_iterations', 1)]):
+        res = _set_parameters(probe, setp, name, value)
+        assert res.successful, res.reason
+        side.wait_counter('reconfigured', k + 1)
     side.settle()
     before = list(side.strokes[-1].data)
     n_before = len(side.strokes)
@@ -261,10 +259,8 @@ def test_linear_fidelity_is_published_flagged_not_verified(procs, probe):
     side = Twinside(probe)
     side.wait_ready()
     setp = probe.node.create_client(SetParameters, '/dea_twin/set_parameters')
-    res = _call(probe, setp, SetParameters.Request(parameters=[ParameterMsg(
-        name='fidelity', value=ParameterValue(type=ParameterType.PARAMETER_STRING,
-                                              string_value='linear'))]))
-    assert res.results[0].successful, res.results[0].reason
+    res = _set_parameters(probe, setp, 'fidelity', 'linear')
+    assert res.successful, res.reason
     side.wait_counter('reconfigured', 1)
     side.activation.publish(Float64MultiArray(data=[0.0, 1.0, 0.0]))
     side.wait_counter('commands_solved', 1)
