@@ -23,6 +23,9 @@ The Hessian is returned in LAPACK upper band storage, shape (11, n), never dense
 
 from __future__ import annotations
 
+import weakref
+from dataclasses import dataclass
+
 import numpy as np
 
 from . import kernels as _kernels
@@ -100,6 +103,72 @@ def pair_kernel(u: np.ndarray, phi: np.ndarray, dphi: np.ndarray, ddphi: np.ndar
     return f, K
 
 
+@dataclass(frozen=True)
+class SceneTerms:
+    """The parts of V that the scene alone fixes, built once per :class:`Geometry`.
+
+    k, l0: (N, 5) stiffness [N/m] and rest length [m] of S_i1, DE_i1, DE_i2, S_i2, B_i
+    (the DE columns of k are the unactivated k_DE,i). k_frame: (N,) k_F,i [N/m] padded
+    with 0 for the clamped F_N, or None when every k_F = 0. frame_anchor: (N, 2) H_F,i
+    [m], padded likewise. gravity_gradient: (n,) the constant dV/dq of the gravity
+    terms [J/m], or None when g = 0 or every mass is 0. Shared by every Energy of
+    the geometry: never written to.
+    """
+
+    k: np.ndarray
+    l0: np.ndarray
+    k_frame: np.ndarray | None
+    frame_anchor: np.ndarray
+    gravity_gradient: np.ndarray | None
+
+    @classmethod
+    def of(cls, geometry: Geometry) -> 'SceneTerms':
+        t = _SCENE_TERMS.get(geometry)
+        if t is None:
+            s = geometry.scene
+            t = _SCENE_TERMS[geometry] = cls(
+                k=np.column_stack([s.silicone_stiffness, s.de_stiffness, s.de_stiffness,
+                                   s.silicone_stiffness, s.bias_stiffness]),
+                l0=np.column_stack([s.silicone_length, s.de_length, s.de_length,
+                                    s.silicone_length, s.bias_free_length]),
+                k_frame=(np.concatenate([s.frame_stiffness, [0.0]])
+                         if np.any(s.frame_stiffness > 0) else None),
+                frame_anchor=np.vstack([geometry.frame_anchor, [[0.0, 0.0]]]),
+                gravity_gradient=_gravity_gradient(geometry))
+        return t
+
+
+_SCENE_TERMS: 'weakref.WeakKeyDictionary[Geometry, SceneTerms]' = weakref.WeakKeyDictionary()
+
+
+def _gravity_gradient(geometry: Geometry) -> np.ndarray | None:
+    """dV/dq of V_RF + the mass terms of V_DE and V_S: constant, since they are linear.
+
+    Per taxel (the y slots of its local coordinates), with C_y + D_y = 2 G_y:
+      V_RF:  m_RF g G_y
+      V_DE:  m_DE g (C_y + B_y)/2 + m_DE g (D_y + E_y)/2 = m_DE g (B_y + E_y + 2 G_y)/2
+      V_S:   m_S g (B_y + A_y)/2 + m_S g (E_y + F_y)/2
+    The clamped A_1 and F_N have y = 0 and drop out.
+    """
+    s = geometry.scene
+    if s.gravity == 0 or not (np.any(s.spacer_mass) or np.any(s.de_mass)
+                              or np.any(s.silicone_mass)):
+        return None
+    g = s.gravity
+    c = np.zeros((s.n, N_LOCAL))
+    c[:, GY] = s.spacer_mass * g + s.de_mass * g
+    c[:, BY] = s.de_mass * g / 2 + s.silicone_mass * g / 2
+    c[:, EY] = s.de_mass * g / 2 + s.silicone_mass * g / 2
+    c[:, AY] = s.silicone_mass * g / 2
+    c[:, FY] = s.silicone_mass * g / 2
+    return _scatter_gradient(geometry.layout, c)
+
+
+def _scatter_gradient(layout, g_local: np.ndarray) -> np.ndarray:
+    """The global gradient (n,) from per-taxel local gradients (N, 11)."""
+    return np.bincount(layout.grad_index, weights=g_local[layout.free], minlength=layout.size)
+
+
 class Energy:
     """V(q) of one scene at one set of DE stiffnesses (activation folded in).
 
@@ -111,51 +180,24 @@ class Energy:
     def __init__(self, geometry: Geometry, k_de: np.ndarray,
                  bias_free_length: np.ndarray | None = None):
         s = geometry.scene
+        t = SceneTerms.of(geometry)
         self.geometry = geometry
         self.layout = geometry.layout
         self.n = self.layout.size
-        N = s.n
-        k_de = np.asarray(k_de, dtype=float).reshape(N, 2)
-        self.k = np.column_stack([s.silicone_stiffness, k_de[:, 0], k_de[:, 1],
-                                  s.silicone_stiffness, s.bias_stiffness])
-        self.l0 = np.column_stack([s.silicone_length, s.de_length, s.de_length,
-                                   s.silicone_length,
-                                   s.bias_free_length if bias_free_length is None
-                                   else bias_free_length])
+        self.k = t.k.copy()
+        self.k[:, 1:3] = np.asarray(k_de, dtype=float).reshape(s.n, 2)
+        if bias_free_length is None:
+            self.l0 = t.l0
+        else:
+            self.l0 = t.l0.copy()
+            self.l0[:, 4] = bias_free_length
         self.r = s.spacer_radius
         self.tension_only = s.membrane_model == 'tension_only'
         self.bistable = s.bias_model == 'bistable'
         self.gap = s.bistable_gap
-        # Frame springs of the junctions, padded with 0 for taxel N (clamped F_N).
-        self.k_frame = np.concatenate([s.frame_stiffness, [0.0]]) if np.any(
-            s.frame_stiffness > 0) else None
-        self.gravity_gradient = self._gravity_gradient()
-
-    def _gravity_gradient(self) -> np.ndarray | None:
-        """dV/dq of V_RF + the mass terms of V_DE and V_S: constant, since they are linear.
-
-        Per taxel (the y slots of its local coordinates), with C_y + D_y = 2 G_y:
-          V_RF:  m_RF g G_y
-          V_DE:  m_DE g (C_y + B_y)/2 + m_DE g (D_y + E_y)/2 = m_DE g (B_y + E_y + 2 G_y)/2
-          V_S:   m_S g (B_y + A_y)/2 + m_S g (E_y + F_y)/2
-        The clamped A_1 and F_N have y = 0 and drop out.
-        """
-        s = self.geometry.scene
-        if s.gravity == 0 or not (np.any(s.spacer_mass) or np.any(s.de_mass)
-                                  or np.any(s.silicone_mass)):
-            return None
-        g = s.gravity
-        c = np.zeros((s.n, N_LOCAL))
-        c[:, GY] = s.spacer_mass * g + s.de_mass * g
-        c[:, BY] = s.de_mass * g / 2 + s.silicone_mass * g / 2
-        c[:, EY] = s.de_mass * g / 2 + s.silicone_mass * g / 2
-        c[:, AY] = s.silicone_mass * g / 2
-        c[:, FY] = s.silicone_mass * g / 2
-        return self._scatter_gradient(c)
-
-    def _scatter_gradient(self, g_local: np.ndarray) -> np.ndarray:
-        return np.bincount(self.layout.grad_index, weights=g_local[self.layout.free],
-                           minlength=self.n)
+        self.k_frame = t.k_frame               # the frame springs of the junctions
+        self.frame_anchor = t.frame_anchor
+        self.gravity_gradient = t.gravity_gradient
 
     def _laws(self, l: np.ndarray):
         """(N, 5) energy phi and its l-derivatives of every two-point element."""
@@ -193,7 +235,7 @@ class Energy:
         phi, dphi, ddphi = self._laws(l)
         V = float(np.sum(phi))
         if self.k_frame is not None:
-            dF = X[:, [FX, FY]] - np.vstack([self.geometry.frame_anchor, [[0.0, 0.0]]])
+            dF = X[:, [FX, FY]] - self.frame_anchor
             V += 0.5 * float(np.sum(self.k_frame * np.sum(dF**2, axis=1)))
         if self.gravity_gradient is not None:
             V += float(self.gravity_gradient @ q)
@@ -209,7 +251,7 @@ class Energy:
         g_loc = np.einsum('ntai,nta->ni', J, f)
         if self.k_frame is not None:
             g_loc[:, [FX, FY]] += self.k_frame[:, None] * dF
-        g = self._scatter_gradient(g_loc)
+        g = _scatter_gradient(self.layout, g_loc)
         if self.gravity_gradient is not None:
             g += self.gravity_gradient
         if order == 1:

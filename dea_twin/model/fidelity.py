@@ -65,10 +65,7 @@ MESSAGES = {
     REDUCED_UNVERIFIED: 'equilibrium of the reduced model (gravity dropped), not within tol of '
                         'the full model',
 }
-AUTO_MARGIN = 0.1
-# SolveResult.first_correction (the Newton correction at q0, used by Twin's snap-through
-# detection): the fast paths must report it like minimize does.
-_HAS_FIRST = 'first_correction' in {f.name for f in dataclasses.fields(SolveResult)}     # auto picks 'reduced' when the gravity shift <= AUTO_MARGIN * tol
+AUTO_MARGIN = 0.1     # auto picks 'reduced' when the gravity shift <= AUTO_MARGIN * tol
 
 
 @dataclasses.dataclass
@@ -101,23 +98,21 @@ def solve_full(energy: Energy, q0: np.ndarray, *, tol: float, max_iter: int, max
         return minimize(energy, q0, tol=tol, max_iter=max_iter, max_step=max_step)
     t0 = time.perf_counter()
     m = model or _model(energy.geometry, energy)
-    status, q, it, ev, V, gz, Hz, pn, first = kernels.newton_solve(
+    status, q, it, ev, V, gmax, Hz, pn, first = kernels.newton_solve(
         energy, q0, m.s, m.e_ref, m.norm_scale, tol, max_iter, max_step)
     if status != CONVERGED:
         # The trust-region solver from the same start: the fallback is exactly the
         # solver the project had without the fast path (its iterations are added).
         r = minimize(energy, q0, tol=tol, max_iter=max_iter, max_step=max_step)
-        extra = {}
         return dataclasses.replace(r, iterations=r.iterations + it,
                                    evaluations=r.evaluations + ev,
-                                   solve_time=time.perf_counter() - t0, **extra)
-    extra = {'first_correction': first * m.length} if _HAS_FIRST else {}
+                                   solve_time=time.perf_counter() - t0)
     return SolveResult(x=q, converged=True, stable=True, status=CONVERGED,
                        message='converged to a verified minimum', iterations=it,
-                       residual=float(np.max(np.abs(gz))) * m.stiffness * m.length,
-                       error_estimate=pn * m.length, energy=V, evaluations=ev,
-                       solve_time=time.perf_counter() - t0, hessian=Hz,
-                       stiffness_scale=m.stiffness, **extra)
+                       residual=gmax * m.stiffness * m.length, error_estimate=pn * m.length,
+                       energy=V, evaluations=ev, solve_time=time.perf_counter() - t0,
+                       hessian=Hz, stiffness_scale=m.stiffness,
+                       first_correction=first * m.length)
 
 
 def solve_linear(energy: Energy, q0: np.ndarray, *, tol: float,
@@ -141,8 +136,7 @@ def solve_linear(energy: Energy, q0: np.ndarray, *, tol: float,
                            **common)
     p = cho_solve_banded((R, False), -gz, check_finite=False)
     pn = float(np.max(np.abs(p)))
-    if _HAS_FIRST:
-        common['first_correction'] = pn * m.length
+    common['first_correction'] = pn * m.length     # Twin's snap-through detection reads it
     if pn <= tol:      # q0 is already an equilibrium of the new stiffness: verified
         return SolveResult(x=np.array(q0, float), converged=True, stable=True, status=CONVERGED,
                            message='converged to a verified minimum (no step needed)',

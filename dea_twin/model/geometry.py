@@ -178,16 +178,22 @@ class Geometry:
     def points(self, q: np.ndarray) -> Points:
         """The named points of MODEL.md section 1 at configuration q."""
         X = self.local(np.asarray(q, dtype=float))
-        r = self.scene.spacer_radius[:, None]
-        G = X[:, [GX, GY]]
+        # Each point's (x, y) are neighbouring local slots: slices, not copies.
+        G = X[:, GX:GY + 1]
         th = X[:, TH]
-        c = np.column_stack([np.cos(th), np.sin(th)])
-        return Points(A=X[:, [AX, AY]], B=X[:, [BX, BY]], C=G - r * c, D=G + r * c,
-                      E=X[:, [EX, EY]], F=X[:, [FX, FY]], G=G, theta=th)
+        rc = np.empty_like(G)
+        np.multiply(self.scene.spacer_radius, np.cos(th), out=rc[:, 0])
+        np.multiply(self.scene.spacer_radius, np.sin(th), out=rc[:, 1])
+        return Points(A=X[:, AX:AY + 1], B=X[:, BX:BY + 1], C=G - rc, D=G + rc,
+                      E=X[:, EX:EY + 1], F=X[:, FX:FY + 1], G=G, theta=th)
 
     def de_lengths(self, q: np.ndarray, points: Points | None = None) -> np.ndarray:
         """(N, 2) DE segment lengths l_DE,i1 = |C_i - B_i|, l_DE,i2 = |E_i - D_i| [m].
 
         points: ``self.points(q)`` when the caller has it already (not recomputed)."""
         p = self.points(q) if points is None else points
-        return np.column_stack([np.hypot(*(p.C - p.B).T), np.hypot(*(p.E - p.D).T)])
+        out = np.empty((len(p.G), 2))
+        for j, (tail, head) in enumerate(((p.B, p.C), (p.D, p.E))):
+            u = head - tail
+            np.hypot(u[:, 0], u[:, 1], out=out[:, j])
+        return out

@@ -87,7 +87,7 @@ class Packed:
         self.has_frame = energy.k_frame is not None
         self.kF = (np.ascontiguousarray(energy.k_frame, dtype=float) if self.has_frame
                    else np.zeros(N))
-        self.HF = np.ascontiguousarray(np.vstack([geo.frame_anchor, [[0.0, 0.0]]]), dtype=float)
+        self.HF = np.ascontiguousarray(energy.frame_anchor, dtype=float)
         self.has_gravity = energy.gravity_gradient is not None
         self.gg = (np.ascontiguousarray(energy.gravity_gradient, dtype=float)
                    if self.has_gravity else np.zeros(energy.n))
@@ -116,19 +116,20 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
                  tol: float, max_iter: int, max_step: float):
     """Compiled plain-Newton warm start; see the module docstring.
 
-    Returns (status, q, iterations, evaluations, V, gz (n,), Hz band (11, n),
-    largest scaled Newton correction at q, the same at q0 (inf: not positive definite)).
+    Returns (status, q, iterations, evaluations, V, largest scaled gradient entry at q,
+    Hz band (11, n), largest scaled Newton correction at q, the same at q0 (inf: not
+    positive definite)). Scaled: z = q / s, V / e_ref.
     """
     p = packed(energy)
     q = np.array(q0, dtype=float)
     gz = np.empty(p.n)
     HzT = np.empty((p.n, 11))
-    out = np.zeros(5)
+    out = np.zeros(6)
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, p.k, p.l0, p.r, p.H,
                      p.kF, p.HF, p.gg, p.clamp, p.has_frame, p.has_gravity, gz, HzT, out,
                      *_scratch(p.n))
-    return (status, q, int(out[0]), int(out[1]), float(out[2]), gz, HzT.T, float(out[3]),
-            float(out[4]))
+    return (status, q, int(out[0]), int(out[1]), float(out[2]), float(out[5]), HzT.T,
+            float(out[3]), float(out[4]))
 
 
 _local = threading.local()
@@ -508,4 +509,7 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
     out[1] = evaluations
     out[2] = V
     out[3] = pn
+    out[5] = 0.0
+    for j in range(n):
+        out[5] = max(out[5], abs(gz[j]))
     return status

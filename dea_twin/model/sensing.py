@@ -21,7 +21,7 @@ def annulus_area(r: np.ndarray, l: np.ndarray) -> np.ndarray:
 
 def capacitance(scene: Scene, de_lengths: np.ndarray) -> np.ndarray:
     """(N,) capacitance [F] from the (N, 2) DE segment lengths [m]."""
-    l = np.mean(de_lengths, axis=1)
+    l = 0.5 * (de_lengths[:, 0] + de_lengths[:, 1])
     A = annulus_area(scene.spacer_radius, l)
     A0 = annulus_area(scene.spacer_radius, scene.de_length)
     return EPS0 * scene.relative_permittivity * A**2 / (scene.de_thickness * A0)

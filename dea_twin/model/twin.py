@@ -14,14 +14,16 @@ leaves ``twin.state`` as it was.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from functools import cached_property
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
 from .activation import activation_from_voltage, check_activation, effective_de_stiffness
 from .energy import Energy
 from .errors import CommandError, EquilibriumError
-from .geometry import BLOCK, Q_TH, Geometry, Points
+from .geometry import BLOCK, Q_GY, Q_TH, Geometry, Points
 from .scene import Scene
 from .sensing import capacitance
 from .solver import (FAILURES as SOLVER_FAILURES, SolveResult,
@@ -60,17 +62,31 @@ class State:
     G: (N, 2) spacer centres [m], model plane (x along the array, y up).
     theta: (N,) spacer angles [rad]. stroke: (N,) G_iy - G_iy of the reference [m].
     capacitance: (N,) [F]. activation: (N,) the a_i solved for; voltage: (N,) [V]
-    when the command was a voltage, else None.
+    when the command was a voltage, else None. ``points``, ``stroke`` and
+    ``capacitance`` are computed from q on first use (a node that publishes only
+    strokes never pays for the rest), then kept.
     """
 
     q: np.ndarray
     activation: np.ndarray
     voltage: np.ndarray | None
     result: SolveResult = field(repr=False)
-    points: Points = field(repr=False)
-    stroke: np.ndarray
-    capacitance: np.ndarray
+    geometry: Geometry = field(repr=False)
+    reference_y: np.ndarray = field(repr=False)   # (N,) G_iy of the reference [m]
     snap: SnapThrough | None = None   # set when reaching this state was a snap-through
+
+    @cached_property
+    def points(self) -> Points:
+        return self.geometry.points(self.q)
+
+    @cached_property
+    def stroke(self) -> np.ndarray:
+        # G_iy straight from q (taxel-major: slot Q_GY of every block), no points needed.
+        return self.q[Q_GY::BLOCK] - self.reference_y
+
+    @cached_property
+    def capacitance(self) -> np.ndarray:
+        return capacitance(self.geometry.scene, self.geometry.de_lengths(self.q, self.points))
 
     @property
     def G(self) -> np.ndarray:
@@ -122,7 +138,16 @@ class Twin:
         command, before any solve. Returns the new State; when it is not ``ok``,
         ``self.state`` is left unchanged.
         """
-        a, v = self.command(activation, voltage)
+        return self.follow(*self.command(activation, voltage))
+
+    def follow(self, activation: np.ndarray, voltage: np.ndarray | None = None) -> State:
+        """:meth:`update` for a command that :meth:`command` has validated already.
+
+        activation: (N,) as returned by :meth:`command`; voltage: (N,) [V] or None.
+        The ROS node validates each command as it arrives and solves only the newest,
+        so it calls this and not ``update`` (no second validation).
+        """
+        a, v = activation, voltage
         new = self.solve(a, self.state.q, voltage=v)
         if (not new.ok and new.status in SOLVER_FAILURES
                 and self.state is not self.reference):
@@ -137,11 +162,14 @@ class Twin:
             def path(t: float, q: np.ndarray) -> State:
                 return self.solve(a_old + t * (a - a_old), q, voltage=v if t >= 1 else None)
 
-            new = self._adopt(new, f'activation {np.round(a, 6).tolist()}' if v is None
-                              else f'voltage {np.round(v, 3).tolist()}', path)
+            def cause() -> str:
+                return (f'activation {np.round(a, 6).tolist()}' if v is None
+                        else f'voltage {np.round(v, 3).tolist()}')
+
+            new = self._adopt(new, cause, path)
         return new
 
-    def _adopt(self, new: State, cause: str, path) -> State:
+    def _adopt(self, new: State, cause: Callable[[], str], path) -> State:
         """Make ``new`` the current state, recording a snap-through if one happened.
 
         The warm start begins at a verified minimum. When the solve met negative
@@ -152,7 +180,8 @@ class Twin:
         fraction t of the way, warm-started at q, in SNAP_SUBSTEPS steps, and the
         state the walk reaches is adopted, as the hardware would get there. A
         snap-through is a step of the walk that meets negative curvature and
-        moves the spacers more than SNAP_RATIO times any other step.
+        moves the spacers more than SNAP_RATIO times any other step; ``cause()``
+        names what changed (built only then).
         """
         old = self.state
         r = new.result
@@ -168,7 +197,7 @@ class Twin:
             others = max((m for i, m in enumerate(moves) if i != k), default=0.0)
             new = walk[-1]
             if walk[k].result.indefinite_steps and moves[k] > SNAP_RATIO * others:
-                snap = SnapThrough(cause, old.G.copy(), new.G.copy(),
+                snap = SnapThrough(cause(), old.G.copy(), new.G.copy(),
                                    float(np.max(np.abs(new.G - old.G))))
                 self.events.append(snap)
                 new = replace(new, snap=snap)
@@ -242,8 +271,8 @@ class Twin:
                     raise EquilibriumError(f'commanded state not solved after reconfigure: '
                                            f'{new.message}', new.result)
             if same:
-                self._adopt(new, ', '.join(f'{k}={val!r}' for k, val in overrides.items()),
-                            self._scene_path(old[0], overrides, a, v))
+                cause = lambda: ', '.join(f'{k}={val!r}' for k, val in overrides.items())  # noqa: E731
+                self._adopt(new, cause, self._scene_path(old[0], overrides, a, v))
                 if not np.any(a):
                     self.reference = self.state    # the reference itself may have snapped
             else:
@@ -286,7 +315,7 @@ class Twin:
             raise EquilibriumError(f'reference state (c) not solved: {result.message} '
                                    f'(after {result.iterations} iterations, residual '
                                    f'{result.residual:.3g} N)', result)
-        return self._state(result, zero, None, self.geometry.points(result.x).G[:, 1])
+        return self._state(result, zero, None, result.x[Q_GY::BLOCK].copy())
 
     def _cold_start(self, k_de: np.ndarray) -> SolveResult:
         """State (c) from the flat state (b) along the assembly path (MODEL.md Fig. 2 b -> c).
@@ -323,7 +352,5 @@ class Twin:
 
     def _state(self, result: SolveResult, activation, voltage, reference_y) -> State:
         """A State from a solve; strokes are measured from ``reference_y`` (N,) [m]."""
-        pts = self.geometry.points(result.x)
         return State(q=result.x, activation=activation, voltage=voltage, result=result,
-                     points=pts, stroke=pts.G[:, 1] - reference_y,
-                     capacitance=capacitance(self.scene, self.geometry.de_lengths(result.x, pts)))
+                     geometry=self.geometry, reference_y=reference_y)

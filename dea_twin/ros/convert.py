@@ -63,9 +63,10 @@ def _color(r: float, g: float, b: float, a: float = 1.0) -> ColorRGBA:
     return ColorRGBA(r=r, g=g, b=b, a=a)
 
 
-def markers(state: State, bias_anchor: np.ndarray, stamp: Time) -> MarkerArray:
+def markers(state: State, stamp: Time) -> MarkerArray:
     """Membrane (A-B-C, D-E-F), spacers (C-D) and bias springs (G to anchor) as line lists."""
     p = state.points
+    bias_anchor = state.geometry.bias_anchor
     def line_list(ns: str, mid: int, pairs, width: float, color: ColorRGBA) -> Marker:
         m = Marker()
         m.header.stamp = stamp

@@ -5,11 +5,11 @@
 
 Commands arrive on ``~/activation``, ``~/voltage`` (Float64MultiArray, N values)
 and ``~/taxel_commands`` (JointState, names ``taxel_i``; position = activation or
-effort = voltage, the other taxels keep their last command). A subscription
-callback only validates a command and stores it as *the* pending one; one solver
-thread takes the newest pending command, solves and publishes. A command that
-was still pending when a newer one arrived is counted as coalesced, so
-received = solved + coalesced + refused (+ 1 while one is pending).
+effort = voltage, the other taxels keep their last command). The callback solves
+in the executor's thread, newest wins: it first takes every command that queued up
+on the same topic while the last one was solved (each is validated and counted),
+solves only the newest valid one and publishes. So received = solved + coalesced +
+refused, and a slow solve never builds a backlog.
 
 Topics, types and QoS: :mod:`dea_twin.ros.topics` and docs/ROS.md.
 """
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import sys
 import threading
-import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +28,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -46,7 +47,6 @@ class Command:
 
     activation: np.ndarray
     voltage: np.ndarray | None
-    received: float          # time.monotonic() when it arrived
 
 
 @dataclass
@@ -64,13 +64,14 @@ class TwinNode(Node):
 
     def __init__(self, *, node_name: str = NODE_NAME, **kwargs: Any):
         super().__init__(node_name, **kwargs)
-        self._lock = threading.Lock()           # guards the twin
-        self._cond = threading.Condition()      # guards _pending, _counters, _running
-        self._pending: Command | None = None
+        # Guards the twin, the counters and the health under a multi-threaded executor
+        # (re-entrant: a callback that holds it publishes, and publishing takes it).
+        self._lock = threading.RLock()
         self._counters = Counters()
-        self._running = True
         self._level, self._summary, self._last_error = 'OK', 'reference state solved', ''
         self._last_command: Command | None = None
+        self._kind = 'verified'             # of the last state solved
+        self._told = ('OK', 'verified')     # (level, kind) last published in /diagnostics
 
         scene = self._declare_scene()
         self._twin = Twin(scene)
@@ -90,17 +91,26 @@ class TwinNode(Node):
         self._pub_capacitance = pub('~/capacitance', Float64MultiArray)
         self._pub_markers = pub('~/markers', MarkerArray)
         self._pub_diag = pub('/diagnostics', DiagnosticArray)
+        self._outputs = (    # (publisher, needs a stamp, build(state, stamp) -> message)
+            (self._pub_poses, True, convert.pose_array),
+            (self._pub_strokes, False, lambda st, _: convert.array_msg(st.stroke)),
+            (self._pub_joints, True, convert.joint_states),
+            (self._pub_capacitance, False, lambda st, _: convert.array_msg(st.capacitance)),
+            (self._pub_markers, True, convert.markers),
+        )
 
         qos = TOPIC_BY_NAME['~/activation'].qos
-        self.create_subscription(Float64MultiArray, '~/activation', self._on_activation, qos)
-        self.create_subscription(Float64MultiArray, '~/voltage', self._on_voltage, qos)
-        self.create_subscription(JointState, '~/taxel_commands', self._on_taxel_command, qos)
+        self._command_subs = {
+            '~/activation': self.create_subscription(
+                Float64MultiArray, '~/activation', self._on_activation, qos),
+            '~/voltage': self.create_subscription(
+                Float64MultiArray, '~/voltage', self._on_voltage, qos),
+            '~/taxel_commands': self.create_subscription(
+                JointState, '~/taxel_commands', self._on_taxel_command, qos),
+        }
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._heartbeat = self.create_timer(1.0 / scene.publish_rate, self._on_heartbeat)
-        self._solver = threading.Thread(target=self._solve_loop, name='dea_twin_solver',
-                                        daemon=True)
-        self._solver.start()
         self._shown = self._twin.state      # what the heartbeat repeats
         self._publish_state(self._shown)
         self.get_logger().info(
@@ -122,123 +132,119 @@ class TwinNode(Node):
         changes = {p.name: to_scene_value(p.value) for p in params if p.name in KEY_BY_NAME}
         if not changes:
             return SetParametersResult(successful=True)
-        try:
-            with self._lock:
+        with self._lock:
+            try:
                 old_rate = self._twin.scene.publish_rate
                 state = self._twin.reconfigure(**changes)
                 rate = self._twin.scene.publish_rate
-        except DeaTwinError as e:
-            self.get_logger().warning(f'parameter change {changes} rejected: {e}')
-            return SetParametersResult(successful=False, reason=str(e))
-        with self._cond:
+            except DeaTwinError as e:
+                self.get_logger().warning(f'parameter change {changes} rejected: {e}')
+                return SetParametersResult(successful=False, reason=str(e))
             self._counters.reconfigured += 1
             self._set_health('OK', f'reconfigured: {", ".join(sorted(changes))}')
-        if rate != old_rate:
-            self._heartbeat.cancel()
-            self.destroy_timer(self._heartbeat)
-            self._heartbeat = self.create_timer(1.0 / rate, self._on_heartbeat)
-        self._shown = state
-        self._publish_state(state)
+            if rate != old_rate:
+                self._heartbeat.cancel()
+                self.destroy_timer(self._heartbeat)
+                self._heartbeat = self.create_timer(1.0 / rate, self._on_heartbeat)
+            self._shown = state
+            self._publish_state(state)
         return SetParametersResult(successful=True)
 
     # -- commands -----------------------------------------------------------------
     def _on_activation(self, msg: Float64MultiArray) -> None:
-        self._accept(lambda: self._twin.command(activation=convert.multiarray_values(msg)))
+        self._serve('~/activation', msg)
 
     def _on_voltage(self, msg: Float64MultiArray) -> None:
-        self._accept(lambda: self._twin.command(voltage=convert.multiarray_values(msg)))
+        self._serve('~/voltage', msg)
 
     def _on_taxel_command(self, msg: JointState) -> None:
-        def parse():
-            kind, values = convert.taxel_command(msg, self._twin.scene.n)
-            base = self._last_command
-            scene = self._twin.scene
-            if kind == 'activation':
-                a = np.zeros(scene.n) if base is None else base.activation.copy()
-                a[list(values)] = list(values.values())
-                return self._twin.command(activation=a)
-            if base is None:
-                v = np.zeros(scene.n)
-            elif base.voltage is not None:
-                v = base.voltage.copy()
-            else:  # the voltage equivalent of the last activation command
-                v = scene.full_activation_voltage * np.sqrt(base.activation)
-            v[list(values)] = list(values.values())
-            return self._twin.command(voltage=v)
-        self._accept(parse)
+        self._serve('~/taxel_commands', msg)
 
-    def _accept(self, parse) -> None:
-        """Validate a command (parse() -> (activation, voltage)) and make it the pending one."""
-        now = time.monotonic()
+    def _serve(self, topic: str, msg: Any) -> None:
+        """Validate ``msg`` and every newer command queued on ``topic``; solve the newest."""
+        with self._lock:
+            cmd = self._accept(topic, msg)
+            for newer in _queued(self._command_subs[topic]):
+                c = self._accept(topic, newer)
+                if c is not None:
+                    if cmd is not None:
+                        self._counters.coalesced += 1
+                    cmd = c
+            if cmd is not None:
+                self._solve(cmd)
+
+    def _parse(self, topic: str, msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        """(activation (N,), voltage (N,) or None) of a command message; CommandError if bad."""
+        if topic == '~/activation':
+            return self._twin.command(activation=convert.multiarray_values(msg))
+        if topic == '~/voltage':
+            return self._twin.command(voltage=convert.multiarray_values(msg))
+        kind, values = convert.taxel_command(msg, self._twin.scene.n)
+        base = self._last_command
+        scene = self._twin.scene
+        if kind == 'activation':
+            a = np.zeros(scene.n) if base is None else base.activation.copy()
+            a[list(values)] = list(values.values())
+            return self._twin.command(activation=a)
+        if base is None:
+            v = np.zeros(scene.n)
+        elif base.voltage is not None:
+            v = base.voltage.copy()
+        else:  # the voltage equivalent of the last activation command
+            v = scene.full_activation_voltage * np.sqrt(base.activation)
+        v[list(values)] = list(values.values())
+        return self._twin.command(voltage=v)
+
+    def _accept(self, topic: str, msg: Any) -> Command | None:
+        """Count and validate one command message; None (counted refused) when it is bad."""
+        self._counters.received += 1
         try:
-            a, v = parse()
+            a, v = self._parse(topic, msg)
         except CommandError as e:
-            with self._cond:
-                self._counters.received += 1
-                self._counters.refused += 1
-                self._set_health('ERROR' if self._level == 'ERROR' else 'WARN',
-                                 f'command refused: {e}', error=f'command refused: {e}')
-            self.get_logger().warning(f'command refused: {e}', throttle_duration_sec=1.0)
-            return
-        cmd = Command(a, v, now)
-        with self._cond:
-            self._counters.received += 1
-            if self._pending is not None:
-                self._counters.coalesced += 1
-            self._pending = cmd
-            self._last_command = cmd
-            self._cond.notify()
+            self._refuse(e)
+            return None
+        self._last_command = Command(a, v)
+        return self._last_command
 
-    def _solve_loop(self) -> None:
-        """The one solver: take the newest pending command, solve, publish."""
-        while True:
-            with self._cond:
-                while self._pending is None and self._running:
-                    self._cond.wait()
-                if not self._running:
-                    return
-                cmd, self._pending = self._pending, None
-            try:
-                with self._lock:
-                    if cmd.voltage is not None:
-                        state = self._twin.update(voltage=cmd.voltage)
-                    else:
-                        state = self._twin.update(activation=cmd.activation)
-            except CommandError as e:   # the scene changed after validation (e.g. max_voltage)
-                with self._cond:
-                    self._counters.refused += 1
-                    self._set_health('WARN', f'command refused: {e}', error=f'command refused: {e}')
-                self.get_logger().warning(f'command refused: {e}', throttle_duration_sec=1.0)
-                continue
-            with self._cond:
-                self._counters.solved += 1
-                if state.ok and state.snap is not None:
-                    self._set_health('OK', f'snap-through: the spacers jumped '
-                                           f'{state.snap.jump * 1e3:.3g} mm to another stable branch')
-                elif state.ok:
-                    self._set_health('OK', f'solved in {state.iterations} iterations')
-                elif state.status in APPROXIMATE:
-                    self._set_health('WARN', f'not a verified equilibrium: {state.message} '
-                                             f"(fidelity '{self._twin.scene.fidelity}')")
-                else:
-                    self._counters.failed += 1
-                    why = (f'solve failed ({state.status}): {state.message}; '
-                           'the previous state stands')
-                    self._set_health('ERROR', why, error=why)
-            self._last_solve = state
-            try:
-                if state.ok or state.status in APPROXIMATE:
-                    # An approximation the scene asked for is shown, flagged WARN in
-                    # /diagnostics; a failed solve never is.
-                    self._shown = state
-                    self._publish_state(state)
-                else:
-                    self.get_logger().error(self._summary, throttle_duration_sec=1.0)
-                    self._publish_diagnostics(state)
-            except Exception:   # the context is shutting down
-                if self._running:
-                    raise
-                return
+    def _refuse(self, e: CommandError) -> None:
+        self._counters.refused += 1
+        self._set_health('ERROR' if self._level == 'ERROR' else 'WARN',
+                         f'command refused: {e}', error=f'command refused: {e}')
+        self.get_logger().warning(f'command refused: {e}', throttle_duration_sec=1.0)
+
+    def _solve(self, cmd: Command) -> None:
+        """Solve one validated command, warm-started, and publish what it gives."""
+        state = self._twin.follow(cmd.activation, cmd.voltage)
+        self._counters.solved += 1
+        if state.ok and state.snap is not None:
+            kind = 'snap-through'
+            self._set_health('OK', f'snap-through: the spacers jumped '
+                                   f'{state.snap.jump * 1e3:.3g} mm to another stable branch')
+        elif state.ok:
+            kind = 'verified'
+            self._set_health('OK', f'solved in {state.iterations} iterations')
+        elif state.status in APPROXIMATE:
+            kind = 'approximate'
+            self._set_health('WARN', f'not a verified equilibrium: {state.message} '
+                                     f"(fidelity '{self._twin.scene.fidelity}')")
+        else:
+            kind = 'failed'
+            self._counters.failed += 1
+            why = f'solve failed ({state.status}): {state.message}; the previous state stands'
+            self._set_health('ERROR', why, error=why)
+            self.get_logger().error(why, throttle_duration_sec=1.0)
+        self._last_solve, self._kind = state, kind
+        # Diagnostics go out with a state when they say something new (another level or
+        # kind of state; every snap-through and failure), else at the heartbeat: at a
+        # 1 kHz command rate a DiagnosticArray per state would cost more than the solve.
+        news = (self._level, kind) != self._told or kind in ('snap-through', 'failed')
+        if kind == 'failed':
+            self._publish_diagnostics(state)
+        else:
+            # An approximation the scene asked for is shown, flagged WARN in
+            # /diagnostics; a failed solve never is.
+            self._shown = state
+            self._publish_state(state, diagnostics=news)
 
     # -- output ---------------------------------------------------------------------
     def _set_health(self, level: str, summary: str, error: str | None = None) -> None:
@@ -247,30 +253,27 @@ class TwinNode(Node):
             self._last_error = error
 
     def _on_heartbeat(self) -> None:
-        self._publish_state(self._shown)
+        with self._lock:
+            self._publish_state(self._shown)
 
-    def _publish_state(self, state: State) -> None:
+    def _publish_state(self, state: State, diagnostics: bool = True) -> None:
         """Publish a state (verified, or an approximation flagged in the diagnostics) on
-        every output topic, then diagnostics."""
-        stamp = self.get_clock().now().to_msg()
+        every output topic, then (unless ``diagnostics`` is False) the diagnostics."""
         # A topic nobody subscribes to is skipped: building and serialising its
-        # message (the markers above all) is most of the node's time per state.
-        # A subscriber that joins later has the state at the next heartbeat.
-        outputs = (
-            (self._pub_poses, lambda: convert.pose_array(state, stamp)),
-            (self._pub_strokes, lambda: convert.array_msg(state.stroke)),
-            (self._pub_joints, lambda: convert.joint_states(state, stamp)),
-            (self._pub_capacitance, lambda: convert.array_msg(state.capacitance)),
-            (self._pub_markers,
-             lambda: convert.markers(state, self._twin.geometry.bias_anchor, stamp)),
-        )
-        for pub, build in outputs:
+        # message (the markers above all) is most of the node's time per state, and
+        # the State computes points and capacitance only when asked. A subscriber
+        # that joins later has the state at the next heartbeat.
+        stamp = None
+        for pub, stamped, build in self._outputs:
             if pub.get_subscription_count():
-                pub.publish(build())
-        self._publish_diagnostics(getattr(self, '_last_solve', state))
+                if stamped and stamp is None:
+                    stamp = self.get_clock().now().to_msg()
+                pub.publish(build(state, stamp))
+        if diagnostics:
+            self._publish_diagnostics(getattr(self, '_last_solve', state))
 
     def _publish_diagnostics(self, state: State) -> None:
-        with self._cond:
+        with self._lock:
             c = self._counters
             values = {
                 'converged': state.converged, 'stable': state.stable,
@@ -278,27 +281,34 @@ class TwinNode(Node):
                 'solve_time': f'{state.solve_time:.6g}', 'status': state.status,
                 'commands_received': c.received, 'commands_solved': c.solved,
                 'commands_coalesced': c.coalesced, 'commands_refused': c.refused,
-                'commands_pending': int(self._pending is not None),
                 'solves_failed': c.failed, 'reconfigured': c.reconfigured,
                 'snap_throughs': len(self._twin.events),
                 'last_error': self._last_error,
             }
             level, summary = self._level, self._summary
+            self._told = (level, self._kind)
         stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(convert.diagnostics(f'{self.get_name()}: twin', level, summary,
                                                    values, stamp))
 
     @property
     def counters(self) -> Counters:
-        with self._cond:
+        with self._lock:
             return Counters(**vars(self._counters))
 
-    def stop(self) -> None:
-        """Stop the solver thread (before destroying the node)."""
-        with self._cond:
-            self._running = False
-            self._cond.notify_all()
-        self._solver.join(timeout=5.0)
+
+def _queued(sub: Subscription) -> Iterator[Any]:
+    """The messages waiting on ``sub``, oldest first, taken as rclpy's executor takes them.
+
+    At most the QoS depth of them: the queue cannot hold more, so a publisher faster
+    than the take loop cannot keep this callback from returning.
+    """
+    for _ in range(sub.qos_profile.depth):
+        with sub.handle:
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        if taken is None:
+            return
+        yield taken[0]
 
 
 def main(args: list[str] | None = None) -> int:
@@ -321,7 +331,6 @@ def main(args: list[str] | None = None) -> int:
         return 2
     finally:
         if node is not None:
-            node.stop()
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
