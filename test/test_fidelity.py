@@ -98,3 +98,27 @@ def test_fast_path_reports_first_correction_like_minimize(full_twin):
     if hasattr(slow, 'first_correction'):
         assert_allclose(fast.first_correction, slow.first_correction, rtol=1e-6)
         assert fast.indefinite_steps == 0
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba is not installed')
+@pytest.mark.parametrize('n_taxels', [1, 3, 7])
+def test_linear_step_same_on_both_backends(n_taxels):
+    """The compiled tangent step is the numpy/LAPACK one: same point, Hessian and flags."""
+    scene = load_scene(None, taxels=n_taxels)
+    twin = Twin(scene)
+    a = np.zeros(n_taxels)
+    a[n_taxels // 2] = 1.0
+    energy = Energy(twin.geometry, effective_de_stiffness(a, scene))
+    q0 = twin.reference.q
+    compiled = fidelity.solve_linear(energy, q0, tol=1e-10)
+    old = kernels.set_backend('numpy')
+    try:
+        reference = fidelity.solve_linear(Energy(twin.geometry, effective_de_stiffness(a, scene)),
+                                          q0, tol=1e-10)
+    finally:
+        kernels.set_backend(old)
+    assert compiled.status == reference.status == fidelity.LINEARISED
+    assert_allclose(compiled.x, reference.x, rtol=0, atol=1e-14)
+    assert_allclose(compiled.hessian, reference.hessian, rtol=1e-12, atol=1e-12)
+    assert_allclose(compiled.first_correction, reference.first_correction, rtol=1e-10)
+    assert_allclose(compiled.energy, reference.energy, rtol=1e-13)

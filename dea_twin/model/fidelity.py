@@ -120,21 +120,29 @@ def solve_linear(energy: Energy, q0: np.ndarray, *, tol: float,
     """One tangent Newton step from q0 (see the module docstring for its flags)."""
     t0 = time.perf_counter()
     m = model or _model(energy.geometry, energy)
-    V, g, band = energy.evaluate(q0)
-    gz = g * m.s / m.e_ref
-    Hz = band * _band_scale(m, band.shape[1])
-    try:
-        R = cholesky_banded(Hz, lower=False, check_finite=False)
-    except (LinAlgError, ValueError):
-        R = None
+    R = x = p = None
+    if kernels.backend() == 'numba' and kernels.supports(energy):
+        pd, x, V, gz, Hz, p = kernels.tangent_step(energy, q0, m.s, m.e_ref)
+        if not pd:     # the numpy path below, for the scaled Hessian the result reports
+            x = p = None
+    if p is None:
+        V, g, band = energy.evaluate(q0)
+        gz = g * m.s / m.e_ref
+        Hz = band * _band_scale(m, band.shape[1])
+        try:
+            R = cholesky_banded(Hz, lower=False, check_finite=False)
+        except (LinAlgError, ValueError):
+            R = None
     common = dict(iterations=1, energy=V, evaluations=1, hessian=Hz, stiffness_scale=m.stiffness)
-    if R is None:      # not even a local minimum to linearise about
+    if p is None and R is None:      # not even a local minimum to linearise about
         return SolveResult(x=np.array(q0, float), converged=False, stable=False, status=3,
                            message='linearised update: the Hessian at the last equilibrium is '
                                    'not positive definite', residual=_force(gz, m),
                            error_estimate=float('nan'), solve_time=time.perf_counter() - t0,
                            **common)
-    p = cho_solve_banded((R, False), -gz, check_finite=False)
+    if p is None:
+        p = cho_solve_banded((R, False), -gz, check_finite=False)
+        x = energy.geometry.step(np.asarray(q0, float), m.s * p)
     pn = float(np.max(np.abs(p)))
     common['first_correction'] = pn * m.length     # Twin's snap-through detection reads it
     if pn <= tol:      # q0 is already an equilibrium of the new stiffness: verified
@@ -142,7 +150,6 @@ def solve_linear(energy: Energy, q0: np.ndarray, *, tol: float,
                            message='converged to a verified minimum (no step needed)',
                            residual=_force(gz, m), error_estimate=pn * m.length,
                            solve_time=time.perf_counter() - t0, **common)
-    x = energy.geometry.step(np.asarray(q0, float), m.s * p)
     return SolveResult(x=x, converged=False, stable=True, status=LINEARISED,
                        message=MESSAGES[LINEARISED], residual=float('nan'),
                        error_estimate=float('nan'), solve_time=time.perf_counter() - t0,

@@ -132,6 +132,25 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
             float(out[3]), float(out[4]))
 
 
+def tangent_step(energy, q0: np.ndarray, s: np.ndarray, e_ref: float):
+    """One compiled Newton step from q0 (fidelity 'linear'): one evaluation, one Cholesky.
+
+    Returns (positive definite, q0 + the step along the arcs (n,), V [J], gz (n,),
+    Hz band (11, n), the scaled step p (n,)); scaled: z = q / s, V / e_ref. When the
+    Hessian is not positive definite only the flag is meaningful.
+    """
+    pk = packed(energy)
+    n = pk.n
+    q = np.ascontiguousarray(q0, dtype=float)
+    gz, p, q_new, out = np.empty(n), np.empty(n), np.empty(n), np.empty(1)
+    HzT = np.empty((n, 11))
+    work = _scratch(n)
+    ok = _tangent(q, s, e_ref, pk.k, pk.l0, pk.r, pk.H, pk.kF, pk.HF, pk.gg, pk.clamp,
+                  pk.has_frame, pk.has_gravity, gz, HzT, p, q_new, out, work[4], work[1],
+                  work[2])
+    return ok, q_new, float(out[0]), gz, HzT.T, p
+
+
 _local = threading.local()
 
 
@@ -430,6 +449,24 @@ def _arc_step(q, dq, Hb, q_new):
         f = (rho + radial) / wl
         q_new[jx] = Hb[i, 0] + f * wx
         q_new[jx + 1] = Hb[i, 1] + f * wy
+
+
+@_jit
+def _tangent(q, s, e_ref, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, gz, Hz, p,
+             q_new, out, g, band, dinv):
+    # g, band, dinv: work arrays (see _scratch). Hz: (n, 11) transposed scaled band at q.
+    n = q.shape[0]
+    out[0] = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
+    for j in range(n):
+        gz[j] = g[j] * s[j] / e_ref
+        p[j] = -gz[j]
+    if not _cholesky(band, band, Hz, dinv, s, e_ref, p):
+        return False
+    _back_solve(band, dinv, p)
+    for j in range(n):
+        g[j] = s[j] * p[j]                 # the step in q, in the work array g
+    _arc_step(q, g, Hb, q_new)
+    return True
 
 
 @_jit

@@ -187,9 +187,9 @@ class Twin:
         r = new.result
         dq = np.abs(new.q - old.q)
         dq[Q_TH::BLOCK] *= self.scene.spacer_radius          # rotations as the arc r theta
-        moved = float(np.max(dq))
+        moved = float(dq.max())
         suspicious = r.indefinite_steps or moved > WALK_RATIO * r.first_correction + (
-            1e3 * self.scene.solver_tolerance * float(np.mean(self.scene.de_length)))
+            1e3 * self.scene.solver_tolerance * float(self.scene.de_length.mean()))
         walk = self._walk(old, path) if suspicious else None
         if walk is not None:
             moves = [float(np.max(np.abs(b.G - a.G))) for a, b in zip([old] + walk[:-1], walk)]
