@@ -121,15 +121,14 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     positive definite)). Scaled: z = q / s, V / e_ref.
     """
     p = packed(energy)
-    q = np.array(q0, dtype=float)
-    gz = np.empty(p.n)
-    HzT = np.empty((p.n, 11))
-    out = np.zeros(6)
+    q = np.array(q0, dtype=float)              # the answer: the caller keeps it
+    HzT = np.empty((p.n, 11))                  # kept too (SolveResult.hessian)
+    gz, out, *work = _scratch(p.n)
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, p.k, p.l0, p.r, p.H,
                      p.kF, p.HF, p.gg, p.clamp, p.has_frame, p.has_gravity, gz, HzT, out,
-                     *_scratch(p.n))
-    return (status, q, int(out[0]), int(out[1]), float(out[2]), float(out[5]), HzT.T,
-            float(out[3]), float(out[4]))
+                     *work)
+    it, ev, V, pn, first, gmax = out.tolist()
+    return status, q, int(it), int(ev), V, gmax, HzT.T, pn, first
 
 
 def tangent_step(energy, q0: np.ndarray, s: np.ndarray, e_ref: float):
@@ -142,12 +141,11 @@ def tangent_step(energy, q0: np.ndarray, s: np.ndarray, e_ref: float):
     pk = packed(energy)
     n = pk.n
     q = np.ascontiguousarray(q0, dtype=float)
-    gz, p, q_new, out = np.empty(n), np.empty(n), np.empty(n), np.empty(1)
+    gz, p, q_new = np.empty(n), np.empty(n), np.empty(n)
     HzT = np.empty((n, 11))
-    work = _scratch(n)
+    _, out, g, band, dinv, *_ = _scratch(n)
     ok = _tangent(q, s, e_ref, pk.k, pk.l0, pk.r, pk.H, pk.kF, pk.HF, pk.gg, pk.clamp,
-                  pk.has_frame, pk.has_gravity, gz, HzT, p, q_new, out, work[4], work[1],
-                  work[2])
+                  pk.has_frame, pk.has_gravity, gz, HzT, p, q_new, out, g, band, dinv)
     return ok, q_new, float(out[0]), gz, HzT.T, p
 
 
@@ -155,16 +153,19 @@ _local = threading.local()
 
 
 def _scratch(n: int) -> tuple:
-    """Work arrays of :func:`_newton` for n coordinates, kept per thread between calls.
+    """Work arrays of the compiled solves for n coordinates, kept per thread between calls:
+    (gz (n,), out (6,), then the 8 of :func:`_newton`: g, band (n, 11), dinv, p, dq, q_try,
+    g_try, b_try (n, 11)).
 
     Fresh (n, 11) arrays every call cost a page fault per 4 kB on first touch (~27 MB per
-    solve at N = 10 000). Nothing in them outlives a call: q, gz and Hz, which the caller
-    keeps, are allocated by :func:`newton_solve` each time. Only the last n is kept.
+    solve at N = 10 000). Nothing in them outlives a call: what the caller keeps (q, Hz)
+    is allocated by the caller each time. Only the last n is kept.
     """
     buf = getattr(_local, 'newton', None)
     if buf is None or buf[0].shape[0] != n:
-        buf = _local.newton = (np.empty(n), np.empty((n, 11)), np.empty(n), np.empty(n),
-                               np.empty(n), np.empty(n), np.empty(n), np.empty((n, 11)))
+        buf = _local.newton = (np.empty(n), np.empty(6), np.empty(n), np.empty((n, 11)),
+                               np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+                               np.empty((n, 11)))
     return buf
 
 
