@@ -313,12 +313,14 @@ the neglect checked.
   Newton steps only) is restarted by the trust-region solver from the same start;
   the column "updates not verified" counts any that end unverified (never published
   as verified).
-* Node latency: the twin's callback is the echo node's plus ~90 us of Python measured
-  warm in a loop (validating the command ~7 us, `Twin.follow` ~45 us, the strokes
-  message and its publish ~15 us), roughly twice that in the ping-pong, where the
-  caches are cold at each command. The solve runs in the subscription callback (no
-  hand-over to another thread, which cost ~0.5 ms); newest-wins is kept by taking the
-  commands queued meanwhile in the same callback. Diagnostics go out at the heartbeat
-  and at once when they say something new, not with every state.
+* Node latency: in the ping-pong the twin's command callback takes ~0.3 ms at the
+  median (measured inside the node; 3-4x its time in a warm loop, as every command
+  finds the caches cold): publishing the strokes ~0.11 ms (the echo node pays the same
+  for its one publish), validating the command ~0.05 ms, `Twin.follow` ~0.1 ms (of
+  which the compiled solve ~0.04 ms), the message and the subscription checks
+  ~0.03 ms. The solve runs in the subscription callback (a hand-over to a solver
+  thread cost ~0.5 ms); newest-wins is kept by taking the commands queued meanwhile
+  in the same callback. Diagnostics go out at the heartbeat and at once when they say
+  something new, not with every state.
 * Memory is O(N): no dense matrix on the large-N path (the band is (11, n)).
 """
