@@ -122,3 +122,53 @@ def test_linear_step_same_on_both_backends(n_taxels):
     assert_allclose(compiled.hessian, reference.hessian, rtol=1e-12, atol=1e-12)
     assert_allclose(compiled.first_correction, reference.first_correction, rtol=1e-10)
     assert_allclose(compiled.energy, reference.energy, rtol=1e-13)
+
+
+def test_mirror_pins_only_for_mirror_symmetric_scenes_and_commands():
+    def pins(scene, a):
+        twin = Twin(scene)
+        return fidelity.mirror_pins(Energy(twin.geometry, effective_de_stiffness(
+            np.asarray(a, float), scene))).tolist()
+    nominal = load_scene(None)
+    assert pins(nominal, [0, 1, 0]) == [9 * 1 + 4]          # theta of the middle spacer
+    assert pins(nominal, [0.3, 0, 0.3]) == [9 * 1 + 4]
+    assert pins(nominal, [1, 0, 0]) == []                    # the command breaks the mirror
+    assert pins(load_scene(None, taxels=4), [0, 0, 0, 0]) == []          # even N: no middle
+    assert pins(load_scene(None, de_length=[0.01, 0.01, 0.011]), [0, 0, 0]) == []
+    assert pins(load_scene(None, taxels=5, frame_stiffness=[1.0, 2.0, 2.0, 1.0]),
+                [0, 0, 1, 0, 0]) == [9 * 2 + 4]
+    assert pins(load_scene(None, taxels=5, frame_stiffness=[1.0, 2.0, 3.0, 1.0]),
+                [0, 0, 1, 0, 0]) == []
+
+
+def test_mirror_rotation_is_held_at_zero_and_certified():
+    """The pinned rotation is exact by symmetry: the full model agrees to its tolerance."""
+    scene = load_scene(None, fidelity='reduced', gravity=0.0)
+    s = Twin(scene).update(activation=A2)
+    full = Twin(load_scene(None, gravity=0.0)).update(activation=A2)
+    assert s.ok, s.message
+    assert 'rotation held at 0' in s.message
+    assert s.theta[1] == 0.0                                     # pinned, exactly
+    assert abs(full.theta[1]) < 1e-12                            # what the full model gives
+    assert_allclose(s.q, full.q, rtol=0, atol=1e-12)
+    assert_verified_minimum(Twin(load_scene(None, gravity=0.0)), s)
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba is not installed')
+def test_pinned_newton_holds_the_pin_and_minimises_the_rest(full_twin):
+    """A pin also where no symmetry fixes it: held at its start value, every other
+    gradient entry driven to the tolerance, the pinned-off Hessian positive definite."""
+    a = np.array([1.0, 0.0, 0.0])
+    energy = Energy(full_twin.geometry, effective_de_stiffness(a, full_twin.scene))
+    m = fidelity._model(full_twin.geometry, energy)
+    q0 = full_twin.reference.q.copy()
+    pin = np.array([9 + 4], dtype=np.int64)
+    q0[pin] = 0.01
+    r = fidelity.solve_full(energy, q0, tol=1e-12, max_iter=100, max_step=0.25, pins=pin)
+    assert r.ok
+    assert r.x[pin[0]] == 0.01
+    gz = energy.gradient(r.x) * m.s / m.e_ref
+    free = np.ones(energy.n, bool)
+    free[pin] = False
+    assert np.max(np.abs(gz[free])) < 1e-9
+    assert abs(gz[pin[0]]) > 1e-6            # the pin holds against a real torque

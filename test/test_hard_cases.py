@@ -143,6 +143,17 @@ scenes = st.fixed_dictionaries({
                  'frame_stiffness': 1e8, 'bias_free_length': 0.012, 'spacer_radius': 0.005,
                  'de_length': 0.004, 'gravity': 9.81, 'membrane_model': 'tension_only'},
          command=[1.0] * 5)
+# Found by hypothesis: a compressed single taxel (d = -r, l_DE0 = 2 r) whose reference has
+# a neutral mode (smallest scaled eigenvalue -5e-16, then -1.2e-13 with a stiffer bias):
+# singular to float64, so it must not pass as a minimum (PIVOT_FLOOR).
+@example(params={'taxels': 1, 'prestretch': -0.00390625, 'bias_stiffness': 289278.0,
+                 'frame_stiffness': 0.0, 'bias_free_length': 0.015625,
+                 'spacer_radius': 0.00390625, 'de_length': 0.0078125, 'gravity': 0.0,
+                 'membrane_model': 'linear'}, command=[0.0] * 5)
+@example(params={'taxels': 1, 'prestretch': -0.00390625, 'bias_stiffness': 85043226.0,
+                 'frame_stiffness': 0.0, 'bias_free_length': 0.013091452222588786,
+                 'spacer_radius': 0.00390625, 'de_length': 0.0078125, 'gravity': 0.0,
+                 'membrane_model': 'linear'}, command=[0.0] * 5)
 def test_fuzzed_scenes_give_verified_minima_or_clear_failures(params, command):
     scene = dea_twin.load_scene(None, **params)
     try:

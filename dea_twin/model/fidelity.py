@@ -46,12 +46,14 @@ import time
 import weakref
 
 import numpy as np
-from scipy.linalg import cho_solve_banded, cholesky_banded, LinAlgError
+from scipy.linalg import cho_solve_banded
 
 from . import kernels
 from .activation import effective_de_stiffness
 from .energy import Energy
-from .solver import CONVERGED, SolveResult, Scaling, minimize
+from .geometry import BLOCK, Q_TH
+from .scene import JUNCTION, KEYS, TAXEL
+from .solver import CONVERGED, SolveResult, Scaling, minimize, positive_definite_factor
 
 LEVELS = ('full', 'linear', 'reduced', 'auto')
 LINEARISED = 5
@@ -62,15 +64,15 @@ APPROXIMATE = (LINEARISED, REDUCED_UNVERIFIED)
 MESSAGES = {
     LINEARISED: 'linearised update: one tangent step from the last equilibrium, not a verified '
                 'equilibrium',
-    REDUCED_UNVERIFIED: 'equilibrium of the reduced model (gravity dropped), not within tol of '
-                        'the full model',
+    REDUCED_UNVERIFIED: 'equilibrium of the reduced model, not within tol of the full model',
 }
 AUTO_MARGIN = 0.1     # auto picks 'reduced' when the gravity shift <= AUTO_MARGIN * tol
 
 
 @dataclasses.dataclass
 class _Model:
-    """Per-geometry constants of the fast path (the Scaling, the gravity-shift bound)."""
+    """Per-geometry constants of the fast path (the Scaling, the gravity-shift bound, the
+    mirror pins)."""
 
     s: np.ndarray
     length: float
@@ -78,6 +80,7 @@ class _Model:
     e_ref: float
     norm_scale: float
     gravity_shift: float | None = None     # |H^-1 f|_inf at the reference, units of L_ref
+    mirror_pins: np.ndarray | None = None  # the pins of a mirror-symmetric command (scene's part)
 
 
 _MODELS: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
@@ -92,14 +95,18 @@ def _model(geometry, energy: Energy) -> _Model:
 
 
 def solve_full(energy: Energy, q0: np.ndarray, *, tol: float, max_iter: int, max_step: float,
-               model: _Model | None = None) -> SolveResult:
-    """The full model to tol: the compiled Newton fast path, else the trust-region solver."""
+               model: _Model | None = None, pins: np.ndarray = kernels.NO_PINS) -> SolveResult:
+    """``energy`` minimised to tol: the compiled Newton fast path, else the trust-region solver.
+
+    pins: coordinates held at their q0 values, on the compiled path only (the
+    trust-region fallback minimises over all of them).
+    """
     if kernels.backend() != 'numba' or not kernels.supports(energy):
         return minimize(energy, q0, tol=tol, max_iter=max_iter, max_step=max_step)
     t0 = time.perf_counter()
     m = model or _model(energy.geometry, energy)
     status, q, it, ev, V, gmax, Hz, pn, first = kernels.newton_solve(
-        energy, q0, m.s, m.e_ref, m.norm_scale, tol, max_iter, max_step)
+        energy, q0, m.s, m.e_ref, m.norm_scale, tol, max_iter, max_step, pins)
     if status != CONVERGED:
         # The trust-region solver from the same start: the fallback is exactly the
         # solver the project had without the fast path (its iterations are added).
@@ -115,34 +122,38 @@ def solve_full(energy: Energy, q0: np.ndarray, *, tol: float, max_iter: int, max
                        first_correction=first * m.length)
 
 
+def newton_step(energy: Energy, q: np.ndarray, m: _Model):
+    """One evaluation and one factorisation of ``energy`` at q: (positive definite, q plus
+    the Newton step along the arcs or None, V [J], scaled gradient gz (n,), scaled band Hz
+    (11, n), scaled Newton step p (n,) or None). Compiled where the kernel covers the
+    energy, else numpy/LAPACK."""
+    if kernels.backend() == 'numba' and kernels.supports(energy):
+        pd, x, V, gz, Hz, p = kernels.tangent_step(energy, q, m.s, m.e_ref)
+        if pd:
+            return True, x, V, gz, Hz, p
+    V, g, band = energy.evaluate(q)
+    gz = g * m.s / m.e_ref
+    Hz = band * _band_scale(m, band.shape[1])
+    R = positive_definite_factor(Hz) if np.all(np.isfinite(Hz)) else None
+    if R is None:
+        return False, None, V, gz, Hz, None
+    p = cho_solve_banded((R, False), -gz, check_finite=False)
+    return True, energy.geometry.step(np.asarray(q, float), m.s * p), V, gz, Hz, p
+
+
 def solve_linear(energy: Energy, q0: np.ndarray, *, tol: float,
                  model: _Model | None = None) -> SolveResult:
     """One tangent Newton step from q0 (see the module docstring for its flags)."""
     t0 = time.perf_counter()
     m = model or _model(energy.geometry, energy)
-    R = x = p = None
-    if kernels.backend() == 'numba' and kernels.supports(energy):
-        pd, x, V, gz, Hz, p = kernels.tangent_step(energy, q0, m.s, m.e_ref)
-        if not pd:     # the numpy path below, for the scaled Hessian the result reports
-            x = p = None
-    if p is None:
-        V, g, band = energy.evaluate(q0)
-        gz = g * m.s / m.e_ref
-        Hz = band * _band_scale(m, band.shape[1])
-        try:
-            R = cholesky_banded(Hz, lower=False, check_finite=False)
-        except (LinAlgError, ValueError):
-            R = None
+    pd, x, V, gz, Hz, p = newton_step(energy, q0, m)
     common = dict(iterations=1, energy=V, evaluations=1, hessian=Hz, stiffness_scale=m.stiffness)
-    if p is None and R is None:      # not even a local minimum to linearise about
+    if not pd:      # not even a local minimum to linearise about
         return SolveResult(x=np.array(q0, float), converged=False, stable=False, status=3,
                            message='linearised update: the Hessian at the last equilibrium is '
                                    'not positive definite', residual=_force(gz, m),
                            error_estimate=float('nan'), solve_time=time.perf_counter() - t0,
                            **common)
-    if p is None:
-        p = cho_solve_banded((R, False), -gz, check_finite=False)
-        x = energy.geometry.step(np.asarray(q0, float), m.s * p)
     pn = float(np.max(np.abs(p)))
     common['first_correction'] = pn * m.length     # Twin's snap-through detection reads it
     if pn <= tol:      # q0 is already an equilibrium of the new stiffness: verified
@@ -179,42 +190,76 @@ def reduced_energy(energy: Energy) -> Energy:
     return red
 
 
+def mirror_pins(energy: Energy) -> np.ndarray:
+    """Rotations that a mirror symmetry fixes at 0: (k,) int64 indices into q.
+
+    When the scene (every per-taxel and per-junction key) and the command (the DE
+    stiffnesses of ``energy``) read the same from either clamp, V is invariant under the
+    mirror x -> L + d - x, theta -> -theta, taxel i <-> N + 1 - i; for odd N that maps
+    the middle spacer onto itself with theta -> -theta, so on the symmetric branch its
+    rotation is exactly 0. (The outer spacers rotate, ~0.2 rad at nominal values.)
+    Empty for even N or any asymmetry.
+    """
+    m = _model(energy.geometry, energy)
+    if m.mirror_pins is None:           # the scene's part, once per geometry
+        scene = energy.geometry.scene
+        N = scene.n
+        symmetric = N % 2 == 1 and all(
+            np.array_equal(v, v[::-1]) for key in KEYS if key.shape in (TAXEL, JUNCTION)
+            for v in [np.asarray(getattr(scene, key.name))] if v.dtype.kind == 'f')
+        m.mirror_pins = (np.array([BLOCK * (N // 2) + Q_TH], dtype=np.int64) if symmetric
+                         else kernels.NO_PINS)
+    if not len(m.mirror_pins):
+        return kernels.NO_PINS
+    k_de = energy.k[:, 1:3]
+    if not np.array_equal(k_de, k_de[::-1, ::-1]):     # DE_i1 <-> DE_(N+1-i)2
+        return kernels.NO_PINS
+    return m.mirror_pins
+
+
+def _dropped(gravity: bool, pins: np.ndarray) -> str:
+    parts = (['gravity dropped'] if gravity else []) + (
+        ['the mirror-fixed rotation held at 0'] if len(pins) else [])
+    return ', '.join(parts)
+
+
 def solve_reduced(energy: Energy, q0: np.ndarray, *, tol: float, max_iter: int, max_step: float,
-                  model: _Model | None = None, finish: bool = False) -> SolveResult:
-    """The reduced model, certified against the full one (finish: full solve if it fails)."""
+                  model: _Model | None = None, finish: bool = False, drop_gravity: bool = True,
+                  pins: np.ndarray = kernels.NO_PINS) -> SolveResult:
+    """The reduced model, certified against the full one (finish: full solve if it fails).
+
+    Reduced: without gravity (``drop_gravity``, when the scene has any) and with the
+    coordinates ``pins`` held at 0 (:func:`mirror_pins`). The certificate is one
+    evaluation and one factorisation of the *full* model at the reduced answer: its
+    Hessian positive definite and its Newton correction <= tol, exactly what 'full'
+    requires of its own answer.
+    """
     t0 = time.perf_counter()
     m = model or _model(energy.geometry, energy)
-    if energy.gravity_gradient is None:          # nothing to drop: the full model
+    drop_gravity = drop_gravity and energy.gravity_gradient is not None
+    if not drop_gravity and not len(pins):       # nothing to drop: the full model
         return solve_full(energy, q0, tol=tol, max_iter=max_iter, max_step=max_step, model=m)
-    r = solve_full(reduced_energy(energy), q0, tol=tol, max_iter=max_iter, max_step=max_step,
-                   model=m)
+    q0 = np.array(q0, dtype=float)
+    q0[pins] = 0.0
+    r = solve_full(reduced_energy(energy) if drop_gravity else energy, q0, tol=tol,
+                   max_iter=max_iter, max_step=max_step, model=m, pins=pins)
     if not r.ok:
         return r
-    # Full-model certificate at the reduced answer: gradient + f, the same Hessian.
-    V_full = r.energy + float(energy.gravity_gradient @ r.x)
-    fz = energy.gravity_gradient * m.s / m.e_ref
-    R = cholesky_banded(r.hessian, lower=False, check_finite=False)
-    gz_red = _gz_at(energy, r, m)
-    gz = gz_red + fz
-    pn = float(np.max(np.abs(cho_solve_banded((R, False), -gz, check_finite=False))))
-    out = dataclasses.replace(r, energy=V_full, residual=_force(gz, m), error_estimate=pn * m.length,
-                              solve_time=time.perf_counter() - t0)
-    if pn <= tol:
-        return dataclasses.replace(out, message='converged to a verified minimum (reduced model: '
-                                                'gravity dropped, within tol of the full model)')
-    if finish:
+    pd, _, V_full, gz, Hz, p = newton_step(energy, r.x, m)
+    pn = float(np.max(np.abs(p))) if pd else float('inf')
+    verified = pd and pn <= tol
+    if not verified and finish:
         f = solve_full(energy, r.x, tol=tol, max_iter=max_iter, max_step=max_step, model=m)
         return dataclasses.replace(f, iterations=f.iterations + r.iterations,
-                                   evaluations=f.evaluations + r.evaluations,
+                                   evaluations=f.evaluations + r.evaluations + 1,
                                    solve_time=time.perf_counter() - t0)
-    return dataclasses.replace(out, converged=False, status=REDUCED_UNVERIFIED,
-                               message=MESSAGES[REDUCED_UNVERIFIED])
-
-
-def _gz_at(energy: Energy, r: SolveResult, m: _Model) -> np.ndarray:
-    """Scaled gradient of the reduced model at r.x (one gradient evaluation)."""
-    _, g, _ = reduced_energy(energy).evaluate(r.x, 1)
-    return g * m.s / m.e_ref
+    what = _dropped(drop_gravity, pins)
+    return dataclasses.replace(
+        r, energy=V_full, residual=_force(gz, m), error_estimate=pn * m.length, hessian=Hz,
+        stable=pd, converged=verified, status=CONVERGED if verified else REDUCED_UNVERIFIED,
+        message=(f'converged to a verified minimum (reduced model: {what}; within tol of the '
+                 f'full model)' if verified else f'{MESSAGES[REDUCED_UNVERIFIED]} ({what})'),
+        evaluations=r.evaluations + 1, solve_time=time.perf_counter() - t0)
 
 
 def gravity_shift(twin) -> float:
@@ -230,7 +275,10 @@ def gravity_shift(twin) -> float:
         return 0.0
     _, _, band = energy.evaluate(twin.reference.q)
     Hz = band * _band_scale(m, band.shape[1])
-    R = cholesky_banded(Hz, lower=False, check_finite=False)
+    R = positive_definite_factor(Hz)
+    if R is None:           # a reference that is no minimum: no bound, never 'reduced'
+        m.gravity_shift = float('inf')
+        return m.gravity_shift
     fz = energy.gravity_gradient * m.s / m.e_ref
     m.gravity_shift = float(np.max(np.abs(cho_solve_banded((R, False), fz, check_finite=False))))
     return m.gravity_shift
@@ -252,8 +300,11 @@ def solve_result(twin, energy: Energy, q0: np.ndarray, level: str | None = None)
     if level == 'linear':
         return solve_linear(energy, q0, tol=s.solver_tolerance)
     if level == 'reduced':
-        return solve_reduced(energy, q0, **kw)
+        return solve_reduced(energy, q0, pins=mirror_pins(energy), **kw)
     if level == 'auto':
+        # Gravity only, where its bounded shift proves it negligible. Not the mirror pin:
+        # exact, but it saves nothing here (one coordinate of 9N - 2, which the full
+        # solve returns as 0 to rounding) and its certificate costs a factorisation.
         if choose(twin) == 'reduced':
             return solve_reduced(energy, q0, finish=True, **kw)
         return solve_full(energy, q0, **kw)

@@ -47,6 +47,11 @@ if _backend not in BACKENDS or (_backend == 'numba' and not HAVE_NUMBA):
 
 # Status codes of newton_solve (CONVERGED matches solver.CONVERGED).
 CONVERGED, FALLBACK, NOT_FINITE = 0, -1, 4
+NO_PINS = np.empty(0, dtype=np.int64)
+# A Cholesky pivot below PIVOT_FLOOR times the largest diagonal entry is rounding, not
+# curvature: the matrix is singular to float64 (a neutral mode), not positive definite.
+# Every positive-definiteness test of the project (here and in solver.py) uses it.
+PIVOT_FLOOR = 1e-12
 
 
 def backend() -> str:
@@ -113,8 +118,12 @@ def evaluate(energy, q: np.ndarray, order: int = 2):
 
 
 def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale: float,
-                 tol: float, max_iter: int, max_step: float):
+                 tol: float, max_iter: int, max_step: float, pins: np.ndarray = NO_PINS):
     """Compiled plain-Newton warm start; see the module docstring.
+
+    pins: (k,) int64 indices of coordinates held at their q0 values (the solve is then
+    the minimisation of V over the others; fidelity 'reduced' pins the rotations a
+    mirror symmetry fixes).
 
     Returns (status, q, iterations, evaluations, V, largest scaled gradient entry at q,
     Hz band (11, n), largest scaled Newton correction at q, the same at q0 (inf: not
@@ -125,8 +134,8 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     HzT = np.empty((p.n, 11))                  # kept too (SolveResult.hessian)
     gz, out, *work = _scratch(p.n)
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, p.k, p.l0, p.r, p.H,
-                     p.kF, p.HF, p.gg, p.clamp, p.has_frame, p.has_gravity, gz, HzT, out,
-                     *work)
+                     p.kF, p.HF, p.gg, p.clamp, p.has_frame, p.has_gravity, pins, gz, HzT,
+                     out, *work)
     it, ev, V, pn, first, gmax = out.tolist()
     return status, q, int(it), int(ev), V, gmax, HzT.T, pn, first
 
@@ -326,7 +335,8 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
 def _cholesky(A, R, Hz, dinv, s, e_ref, y):
     """Banded Cholesky of the scaled matrix D A D / e_ref (D = diag(s)) = R^T R, on
     transposed upper band storage (n, u + 1), u = 10: A[j, u + i - j] = H[i, j]. False
-    when not positive definite. Right-looking (each pivot's column scaled by the
+    when not positive definite: a pivot <= 0, or below PIVOT_FLOOR times the largest
+    diagonal entry met so far (singular to float64). Right-looking (each pivot's column scaled by the
     reciprocal of the pivot, then a rank-1 update of the u x u block after it), so the
     dependency chain from one pivot to the next is a few operations long. The scaling is
     applied on the fly as each row enters the active block: one pass over A, which also
@@ -338,6 +348,7 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
     n = A.shape[0]
     U = 10
     l = np.zeros(U + 1)
+    dmax = 0.0                          # largest diagonal entry of the rows entered so far
     for i in range(min(U, n)):          # the first rows, with their unused corner zeroed
         si = s[i] / e_ref
         for c in range(U + 1):
@@ -345,6 +356,7 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
             v = A[i, c] * s[jc] * si if jc >= 0 else 0.0
             R[i, c] = v
             Hz[i, c] = v
+        dmax = max(dmax, Hz[i, U])
     for k in range(n):
         if k + U < n:                   # row k + U enters the active block
             i = k + U
@@ -353,8 +365,9 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
                 v = A[i, c] * s[k + c] * si
                 R[i, c] = v
                 Hz[i, c] = v
+            dmax = max(dmax, Hz[i, U])
         d = R[k, U]
-        if not d > 0.0:
+        if not (d > 0.0 and d >= PIVOT_FLOOR * dmax):
             return False
         dk = np.sqrt(d)
         R[k, U] = dk
@@ -453,6 +466,24 @@ def _arc_step(q, dq, Hb, q_new):
 
 
 @_jit
+def _pin(gz, bT, pins, s, e_ref):
+    """Hold the coordinates ``pins`` fixed: their scaled gradient entries and their rows and
+    columns of the (unscaled, transposed) band become 0, the diagonal a unit scaled
+    pivot, so the Newton step leaves them where they are and the rest is the Newton step
+    of V restricted to the other coordinates."""
+    n = gz.shape[0]
+    U = bT.shape[1] - 1
+    for t in range(pins.shape[0]):
+        m = pins[t]
+        gz[m] = 0.0
+        for c in range(U):                          # column m: H[i, m], i = m - U + c < m
+            bT[m, c] = 0.0
+        for j in range(m + 1, min(n, m + U + 1)):   # row m: H[m, j] = bT[j, U + m - j]
+            bT[j, U + m - j] = 0.0
+        bT[m, U] = e_ref / (s[m] * s[m])            # scaled: exactly 1
+
+
+@_jit
 def _tangent(q, s, e_ref, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, gz, Hz, p,
              q_new, out, g, band, dinv):
     # g, band, dinv: work arrays (see _scratch). Hz: (n, 11) transposed scaled band at q.
@@ -472,10 +503,12 @@ def _tangent(q, s, e_ref, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravit
 
 @_jit
 def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, HF, gg, clamp,
-            has_frame, has_gravity, gz, Hz, out, g, band, dinv, p, dq, q_try, g_try, b_try):
+            has_frame, has_gravity, pins, gz, Hz, out, g, band, dinv, p, dq, q_try, g_try,
+            b_try):
     # Hz: (n, 11) transposed scaled band, filled at the returned point. g .. b_try: work
     # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read. The band
-    # is factorised in place (a smaller working set than a separate factor).
+    # is factorised in place (a smaller working set than a separate factor). pins: indices
+    # of coordinates held at their q0 values (see _pin).
     n = q.shape[0]
     eps = 2.220446049250313e-16
     V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
@@ -490,6 +523,7 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
             break
         for j in range(n):
             gz[j] = g[j] * s[j] / e_ref
+        _pin(gz, band, pins, s, e_ref)
         for j in range(n):
             p[j] = -gz[j]
         if not _cholesky(band, band, Hz, dinv, s, e_ref, p):   # p <- R^-T p on the way
@@ -521,6 +555,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         evaluations += 1
         if not np.isfinite(V_try):
             break
+        for t in range(pins.shape[0]):
+            g_try[pins[t]] = 0.0
         noise = 1e3 * eps * (abs(V) + e_ref)
         if V_try > V + noise:
             break                                  # a rising V: let the trust region decide

@@ -50,6 +50,7 @@ from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
 from .energy import Energy
 from .geometry import BANDWIDTH, BLOCK, Q_TH
+from .kernels import PIVOT_FLOOR
 
 # Status codes of SolveResult.status.
 CONVERGED = 0
@@ -133,7 +134,7 @@ def lowest_eigenvalue(band: np.ndarray) -> float:
         off[:-d] += a
         off[d:] += a
     sigma = float(np.min(band[u] - off)) - 1e-6 * max(1.0, float(np.max(np.abs(band[u]))))
-    R = _try_cholesky(band, -sigma)
+    R = positive_definite_factor(band, -sigma)
     A = LinearOperator((n, n), matvec=lambda x: band_matvec(band, np.ravel(x)), dtype=float)
     inv = LinearOperator((n, n), matvec=lambda x: cho_solve_banded((R, False), np.ravel(x),
                                                                     check_finite=False),
@@ -182,15 +183,20 @@ def band_matvec(band: np.ndarray, x: np.ndarray) -> np.ndarray:
     return y
 
 
-def _try_cholesky(band: np.ndarray, shift: float = 0.0):
-    """Upper banded Cholesky factor of band + shift I, or None when not positive definite."""
+def positive_definite_factor(band: np.ndarray, shift: float = 0.0):
+    """Upper banded Cholesky factor R of band + shift I, or None when that is not positive
+    definite: LAPACK fails, or a pivot R_kk^2 is below PIVOT_FLOOR times the largest
+    diagonal entry (singular to float64: a neutral mode is not a minimum)."""
     if shift:
         band = band.copy()
         band[-1] += shift
     try:
-        return cholesky_banded(band, lower=False, check_finite=False)
+        R = cholesky_banded(band, lower=False, check_finite=False)
     except LinAlgError:
         return None
+    if np.any(R[-1] * R[-1] < PIVOT_FLOOR * np.max(band[-1])):
+        return None
+    return R
 
 
 def _positive_shift(Hz: np.ndarray):
@@ -203,15 +209,15 @@ def _positive_shift(Hz: np.ndarray):
     """
     scale = max(1.0, float(np.max(np.abs(Hz[-1]))))
     lo, mu = 0.0, 1e-10 * scale
-    R = _try_cholesky(Hz, mu)
+    R = positive_definite_factor(Hz, mu)
     while R is None:
         lo, mu = mu, 4.0 * mu
-        R = _try_cholesky(Hz, mu)
+        R = positive_definite_factor(Hz, mu)
     for _ in range(8):                       # tighten to a few per cent of -lambda_min
         if mu - lo <= 0.02 * mu:
             break
         mid = 0.5 * (lo + mu)
-        R_mid = _try_cholesky(Hz, mid)
+        R_mid = positive_definite_factor(Hz, mid)
         if R_mid is None:
             lo = mid
         else:
@@ -259,10 +265,10 @@ def trust_region_step(Hz: np.ndarray, gz: np.ndarray, radius: float, norm_scale:
         # Newton on 1/|p(mu)| - 1/delta = 0 (More & Sorensen 1983, eq. 3.5); it
         # approaches from above, so it never needs a shift below the floor.
         mu_new = max(mu + (pn * pn / float(p @ w)) * (pn - delta) / delta, mu_floor)
-        R_new = _try_cholesky(Hz, mu_new) if mu_new > 0 else factor
+        R_new = positive_definite_factor(Hz, mu_new) if mu_new > 0 else factor
         if R_new is None:
             mu_floor = mu_new = 0.5 * (mu_new + mu)
-            R_new = _try_cholesky(Hz, mu_new)
+            R_new = positive_definite_factor(Hz, mu_new)
             if R_new is None:
                 break
         mu, R = mu_new, R_new
@@ -303,7 +309,7 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
             break
         Hz = band * sc.band_scale
         gz = sc.gradient(g)
-        factor = _try_cholesky(Hz)
+        factor = positive_definite_factor(Hz)
         stable = factor is not None
         if stable:
             newton = cho_solve_banded((factor, False), -gz, check_finite=False)
