@@ -264,21 +264,30 @@ FIDELITY_AND_LIMITS = """
 
 | level | what it computes | for | verified (`State.ok`)? |
 |---|---|---|---|
-| `full` (default) | the full model to `solver_tolerance`; compiled plain-Newton fast path, trust-region solver on anything harder | every use | yes: Cholesky of the Hessian at the answer and largest Newton correction <= tol |
+| `full` (default) | the full model to `solver_tolerance`; compiled plain-Newton fast path, trust-region solver on anything harder | every use | yes: Cholesky of the Hessian at the answer (every pivot >= 1e-12 x the largest diagonal entry: a neutral mode is not a minimum) and largest Newton correction <= tol |
 | `linear` | one tangent Newton step from the last verified equilibrium with the new DE stiffness (1 evaluation, 1 banded Cholesky) | very high command rates, previews | no (status 5, `converged` False, `error_estimate` NaN); `twin.state` stays at the last verified equilibrium, so every linear update is a tangent step from there. Only a step below tol (nothing to do) is verified |
-| `reduced` | the full model without gravity (one constant force f) | scenes where gravity is negligible | only if the *full* model's Newton correction at the reduced answer is <= tol (costs one banded solve: same Hessian, gradient + f); else status 6 with that distance as `error_estimate` |
-| `auto` | `reduced` where the gravity shift bound \\|H^-1 f\\|_inf at the reference is <= tol/10, else `full` | a scene-independent default | yes: the reduced answer is certified as above, and finished by a full solve if the certificate fails |
+| `reduced` | the full model without gravity (one constant force f) and, for odd N with a mirror-symmetric scene and command, with the middle spacer's rotation held at 0 | stating and checking what a scene neglects | only if the *full* model at the reduced answer passes the `full` certificate (one more evaluation and factorisation); else status 6 with the full Newton correction as `error_estimate` |
+| `auto` | `reduced` (gravity only) where the gravity shift bound \\|H^-1 f\\|_inf at the reference is <= tol/10, else `full` | a scene-independent default | yes: the reduced answer is certified as above, and finished by a full solve if the certificate fails |
 
 How `auto`'s choice is proven: gravity is linear in q, so dropping it changes the gradient by
 the constant f and leaves the Hessian H unchanged; the minimum moves by H^-1 f to first
-order, and at the reduced answer the full model's Newton correction -H^-1 (g_red + f) is
-computed exactly with the solve's last Cholesky factor. That correction is the same
-quantity by which `full` declares convergence, so an `auto`/`reduced` state marked `ok`
-satisfies exactly the `full` certificate. At the nominal scene the gravity shift is 5e-5
-L_ref (0.5 um), so `auto` picks `reduced` for tol >= 5e-4 and `full` below. In this model
-gravity costs nothing to keep (a constant gradient, no Hessian entries), so `reduced` is
-not faster; the level exists so that a scene can state which terms it neglects and have
-the neglect checked.
+order, bounded at the reference by \\|H^-1 f\\|_inf. At the reduced answer the full model
+is evaluated and factorised once: its Newton correction is the same quantity by which
+`full` declares convergence, so an `auto`/`reduced` state marked `ok` satisfies exactly
+the `full` certificate. At the nominal scene the gravity shift is 5e-5 L_ref (0.5 um), so
+`auto` picks `reduced` for tol >= 5e-4 and `full` below. In this model gravity costs
+nothing to keep (a constant gradient, no Hessian entries), so `reduced` is not faster;
+the level exists so that a scene can state which terms it neglects and have the neglect
+checked.
+
+Rotations: the outer spacers rotate (0.22 rad at nominal values, for any command), so
+no scene makes their rotations negligible. What a symmetric scene fixes is the middle
+spacer's rotation (odd N, mirror-symmetric scene and command): exactly 0, which `full`
+already returns to rounding (1e-19 rad on the nominal scene, middle taxel activated).
+`reduced` holds it at 0 (the compiled Newton step pins the coordinate), and the full
+certificate re-checks the answer, including the antisymmetric modes the pin cannot see
+(an asymmetrically buckled array fails it). `auto` does not pin: the pin saves nothing
+(one coordinate of 9N - 2) and its certificate costs a factorisation.
 
 ## What limits the speed
 

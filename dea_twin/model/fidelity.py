@@ -5,9 +5,11 @@
     compiled backend a warm start first tries plain Newton steps in one compiled
     call (:func:`dea_twin.model.kernels.newton_solve`); anything that needs a trust
     region (an indefinite Hessian, a long step, a rising energy) falls back to
-    :func:`dea_twin.model.solver.minimize` from the same start. Either way the state is certified the
-    same way: Cholesky of the unshifted Hessian at the returned point and a largest
-    Newton correction <= tol.
+    :func:`dea_twin.model.solver.minimize` from the same start. Either way the state
+    is certified the same way: a Cholesky factor of the unshifted Hessian at the
+    returned point, every pivot >= ``PIVOT_FLOOR`` (1e-12) times the largest diagonal
+    entry (a matrix singular to float64, a neutral mode, is not a minimum), and a
+    largest Newton correction <= tol.
 ``'linear'``
     One tangent Newton step from ``q0`` (the last verified equilibrium) with the new
     DE stiffness: one energy evaluation and one banded Cholesky, for very high
@@ -19,22 +21,24 @@
     Only when the step itself is below the tolerance (q0 already is an equilibrium
     of the new stiffness to tol) is the state verified: then ``x`` = q0, ``ok`` True.
 ``'reduced'``
-    The full model without the gravity terms (V_RF and the mass terms of V_DE, V_S).
-    Gravity is linear in q, so it is one constant force f and adds nothing to the
-    Hessian; dropping it shifts the minimum by dz = H^-1 f (scaled units). The
-    reduced solve is then checked against the full model at no extra evaluation:
-    the full gradient at the reduced answer is the reduced one plus f, and the
-    solve's last Cholesky factor is the full model's too, so the full model's
-    Newton correction costs one banded solve. ``ok`` is True only when that
-    correction is <= tol (the same certificate as 'full'); else status
-    :data:`REDUCED_UNVERIFIED`, ``converged`` False, and ``error_estimate`` says how far
-    the reduced answer is from the full equilibrium.
+    The full model without what the scene makes negligible or fixes: the gravity
+    terms (V_RF and the mass terms of V_DE, V_S; linear in q, one constant force f,
+    nothing in the Hessian, so dropping them shifts the minimum by dz = H^-1 f), and
+    the rotation a mirror symmetry fixes (:func:`mirror_pins`: for odd N, a scene and
+    a command that read the same from either clamp, the middle spacer's theta, held
+    at 0). The reduced answer is then checked against the full model with one
+    evaluation and one factorisation of the full model there: ``ok`` is True only when
+    its Hessian is positive definite and its Newton correction <= tol (the certificate
+    of 'full'); else status :data:`REDUCED_UNVERIFIED`, ``converged`` False, and
+    ``error_estimate`` says how far the reduced answer is from the full equilibrium.
 ``'auto'``
-    'reduced' where the gravity shift, bounded at the reference state by the
-    Newton correction |H^-1 f|_inf, is below tol / 10, else 'full'. The choice is
-    re-proven on every solve by the full-model certificate above: an auto solve
-    whose reduced answer fails it is finished by the full solve from there, so
-    'auto' never returns an unverified state it could have verified.
+    'reduced' without the mirror pin where the gravity shift, bounded at the reference
+    state by the Newton correction |H^-1 f|_inf, is below tol / 10, else 'full'. The
+    choice is re-proven on every solve by the full-model certificate above: an auto
+    solve whose reduced answer fails it is finished by the full solve from there, so
+    'auto' never returns an unverified state it could have verified. The mirror pin
+    is exact, but auto leaves it out: it saves nothing (one coordinate of 9N - 2, which
+    the full solve returns as 0 to rounding) and its certificate costs a factorisation.
 
 Scene keys may contain a level; the node takes it as the live parameter ``fidelity``.
 """

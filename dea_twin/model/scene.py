@@ -96,7 +96,8 @@ KEYS: tuple[Key, ...] = (
     # Runtime options (not physics).
     Key('fidelity', 'full', GLOBAL, 'choice', '',
         "model fidelity of a solve: 'full', 'linear' (one tangent step, not verified), "
-        "'reduced' (gravity dropped, certified against the full model) or 'auto' "
+        "'reduced' (gravity dropped, a mirror-fixed rotation held at 0; certified against "
+        "the full model) or 'auto' "
         '(reduced where provably within tol); see dea_twin/model/fidelity.py',
         live=True, choices=('full', 'linear', 'reduced', 'auto')),
     Key('solver_tolerance', 1.0e-10, GLOBAL, 'positive', '',
