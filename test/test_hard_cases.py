@@ -115,6 +115,19 @@ def test_solver_never_returns_the_unstable_branch_as_a_minimum():
     assert np.max(np.abs(result.x - branch.q[k])) > 1e-4      # it moved off the saddle
 
 
+@pytest.mark.parametrize('taxels', [1, 3, 4])
+@pytest.mark.parametrize('d', [-0.004, -0.002, -0.001])
+def test_compressed_scene_without_gravity_cold_starts(taxels, d):
+    """The assembly path of a compressed membrane without gravity passes through neutral
+    states (a junction's segments without tension); the cold start must still reach (c),
+    and (c) itself must pass the strict certificate."""
+    twin = dea_twin.Twin(dea_twin.load_scene(None, taxels=taxels, prestretch=d, gravity=0.0))
+    assert_verified_minimum(twin, twin.reference)
+    state = twin.update(activation=[1.0] * taxels)
+    assert state.ok, state.message
+    assert_verified_minimum(twin, state)
+
+
 def test_tension_only_membrane_on_a_slack_scene():
     scene = dea_twin.load_scene(None, prestretch=-0.004, membrane_model='tension_only')
     twin = dea_twin.Twin(scene)

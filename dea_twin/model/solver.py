@@ -183,9 +183,10 @@ def band_matvec(band: np.ndarray, x: np.ndarray) -> np.ndarray:
     return y
 
 
-def positive_definite_factor(band: np.ndarray, shift: float = 0.0):
+def positive_definite_factor(band: np.ndarray, shift: float = 0.0,
+                             floor: float = PIVOT_FLOOR):
     """Upper banded Cholesky factor R of band + shift I, or None when that is not positive
-    definite: LAPACK fails, or a pivot R_kk^2 is below PIVOT_FLOOR times the largest
+    definite: LAPACK fails, or a pivot R_kk^2 is below ``floor`` times the largest
     diagonal entry (singular to float64: a neutral mode is not a minimum)."""
     if shift:
         band = band.copy()
@@ -194,7 +195,7 @@ def positive_definite_factor(band: np.ndarray, shift: float = 0.0):
         R = cholesky_banded(band, lower=False, check_finite=False)
     except LinAlgError:
         return None
-    if np.any(R[-1] * R[-1] < PIVOT_FLOOR * np.max(band[-1])):
+    if floor and np.any(R[-1] * R[-1] < floor * np.max(band[-1])):
         return None
     return R
 
@@ -283,12 +284,14 @@ def trust_region_step(Hz: np.ndarray, gz: np.ndarray, radius: float, norm_scale:
 
 
 def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: int = 100,
-             max_step: float = 0.25) -> SolveResult:
+             max_step: float = 0.25, pivot_floor: float = PIVOT_FLOOR) -> SolveResult:
     """Find a local minimum of ``energy`` from ``q0`` (n,). See the module docstring.
 
     tol: largest scaled Newton correction at convergence (units of L_ref).
     max_step: initial trust radius, RMS per taxel (units of L_ref); it may grow
-    to 16 max_step.
+    to 16 max_step. pivot_floor: of the positive-definiteness certificate (see
+    :func:`positive_definite_factor`); 0 accepts whatever LAPACK factorises, which
+    only the cold start's intermediate load steps do.
     """
     if not (tol > 0 and max_iter >= 1 and max_step > 0):
         raise ValueError(f'tol={tol!r}, max_iter={max_iter!r}, max_step={max_step!r} must be > 0')
@@ -309,7 +312,7 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
             break
         Hz = band * sc.band_scale
         gz = sc.gradient(g)
-        factor = positive_definite_factor(Hz)
+        factor = positive_definite_factor(Hz, floor=pivot_floor)
         stable = factor is not None
         if stable:
             newton = cho_solve_banded((factor, False), -gz, check_finite=False)

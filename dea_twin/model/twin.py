@@ -26,7 +26,7 @@ from .errors import CommandError, EquilibriumError
 from .geometry import BLOCK, Q_GY, Q_TH, Geometry, Points
 from .scene import Scene
 from .sensing import capacitance
-from .solver import (FAILURES as SOLVER_FAILURES, SolveResult,
+from .solver import (FAILURES as SOLVER_FAILURES, PIVOT_FLOOR, SolveResult,
                      minimize)
 
 # Iteration budget of one load step of the cold start: a step that passes a fold
@@ -326,7 +326,11 @@ class Twin:
         is followed is the physical one. A direct Newton solve from (b) sees
         compressed springs (an indefinite Hessian), and on long arrays it can slide
         down a soft collective mode to spacers hanging below their anchors. A step
-        that fails is halved; every step's answer is a verified minimum.
+        that fails is halved; every step's answer is a stationary point without
+        negative curvature, the last one a verified minimum. (The intermediate ones
+        may be neutral: a compressed membrane without gravity passes through states
+        where a junction's segments carry no tension, a zero mode; the strict pivot
+        floor of the certificate is kept for state (c) itself.)
         """
         d_b = np.full(self.scene.n, self.scene.bias_anchor_depth)
         d_c = self.scene.bias_free_length
@@ -337,7 +341,8 @@ class Twin:
             trial = min(1.0, lam + dlam)
             energy = Energy(self.geometry, k_de, bias_free_length=d_b + trial * (d_c - d_b))
             result = self._minimize(energy, q, max(self.scene.max_iterations,
-                                                   COLD_START_ITERATIONS))
+                                                   COLD_START_ITERATIONS),
+                                    pivot_floor=PIVOT_FLOOR if trial >= 1.0 else 0.0)
             if result.ok:
                 q, lam, dlam = result.x, trial, min(2.0 * dlam, 0.5)
             elif dlam > 1.0 / 64:
@@ -346,9 +351,11 @@ class Twin:
                 break
         return result
 
-    def _minimize(self, energy: Energy, q0: np.ndarray, max_iter: int | None = None) -> SolveResult:
+    def _minimize(self, energy: Energy, q0: np.ndarray, max_iter: int | None = None,
+                  pivot_floor: float = PIVOT_FLOOR) -> SolveResult:
         return minimize(energy, q0, tol=self.scene.solver_tolerance,
-                        max_iter=max_iter or self.scene.max_iterations, max_step=self.max_step)
+                        max_iter=max_iter or self.scene.max_iterations, max_step=self.max_step,
+                        pivot_floor=pivot_floor)
 
     def _state(self, result: SolveResult, activation, voltage, reference_y) -> State:
         """A State from a solve; strokes are measured from ``reference_y`` (N,) [m]."""
