@@ -172,3 +172,23 @@ def test_pinned_newton_holds_the_pin_and_minimises_the_rest(full_twin):
     free[pin] = False
     assert np.max(np.abs(gz[free])) < 1e-9
     assert abs(gz[pin[0]]) > 1e-6            # the pin holds against a real torque
+
+
+def test_mirror_pin_only_from_the_symmetric_branch_and_on_the_compiled_path():
+    """A pin must not move the twin to another branch: from an asymmetric start the
+    rotation is solved, not held; and only the compiled kernel holds pins."""
+    twin = Twin(load_scene(None, fidelity='reduced', gravity=0.0))
+    twin.update(activation=[1.0, 0.0, 0.0])                # the middle spacer tilts
+    s = twin.update(activation=A2)
+    assert s.ok and 'rotation held' not in s.message
+    again = twin.update(activation=A2)                     # now on the symmetric branch
+    assert again.ok and 'rotation held at 0' in again.message and again.theta[1] == 0.0
+    energy = Energy(twin.geometry, effective_de_stiffness(np.array(A2), twin.scene))
+    assert len(fidelity.mirror_pins(energy)) == 1
+    old = kernels.set_backend('numpy')
+    try:
+        assert len(fidelity.mirror_pins(energy)) == 0
+        numpy_state = twin.update(activation=A2)
+        assert numpy_state.ok and 'rotation held' not in numpy_state.message
+    finally:
+        kernels.set_backend(old)

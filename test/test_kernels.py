@@ -62,3 +62,23 @@ def test_cholesky_rejects_indefinite():
     out = np.empty((n, U + 1))
     assert not kernels._cholesky(np.ascontiguousarray(ab.T), out, np.empty((n, U + 1)),
                                  np.empty(n), np.ones(n), 1.0, np.zeros(n))
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba is not installed')
+def test_compiled_and_lapack_positive_definiteness_agree_on_the_pivot_floor():
+    """One rule in both: a pivot below PIVOT_FLOOR x the largest diagonal entry (anywhere in
+    the matrix, also after the pivot) is not positive definite."""
+    from dea_twin.model.solver import positive_definite_factor
+    n = 30
+    for small in (1e-13, 1e-11):                 # below / above the floor (largest entry 1)
+        diag = np.full(n, 1e-3)
+        diag[0] = small
+        diag[-1] = 1.0                           # the largest entry comes 29 rows later
+        band = np.zeros((11, n))
+        band[10] = diag
+        expected = small >= kernels.PIVOT_FLOOR
+        assert (positive_definite_factor(band) is not None) == expected
+        A = np.ascontiguousarray(band.T)         # transposed band storage of the kernel
+        ok = kernels._cholesky(A.copy(), A.copy(), np.empty_like(A), np.empty(n), np.ones(n),
+                               1.0, np.zeros(n))
+        assert ok == expected

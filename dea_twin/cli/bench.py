@@ -297,18 +297,21 @@ certificate re-checks the answer, including the antisymmetric modes the pin cann
   iterations with its own banded Cholesky (transposed band storage, right-looking with
   reciprocal pivots, the band factorised in place and the forward solve fused into it;
   ~2x faster than LAPACK `dpbtrf` on the (11, n) layout here, scaling included).
-* N = 3 (n = 25): the compiled solve is ~10-15 us: the warm start takes 2 Newton
-  steps, so 3 evaluations (~0.9 us each) and 3 banded factorisations (~1 us each),
-  the last one being the certificate at the answer; the rest is calling the compiled
-  loop (28 arguments, ~2 us) and building the SolveResult. scipy's hybr needs ~8-15
-  function evaluations, one dense Jacobian and MINPACK's O(n^2) updates. With the
-  analytic Jacobian a user writes (the project's numpy energy) it is ~50-60x slower
-  (target met, first row of the table); calling the project's compiled kernel, hybr is
-  only ~8-10x slower (second row): there the floor is Python's cost of one call into
-  the kernel per hybr evaluation against our single call, and the 50x would need the
-  whole solve below ~2.5 us, less than our compiled arithmetic alone. A `Twin.update`
-  adds the command check, the energy of the new stiffness and the adopted State (whose
-  points and capacitance are computed only when read): ~45 us in all.
+* N = 3 (n = 25): the compiled solve is ~10-15 us: the warm start takes 1-3 Newton
+  steps (tol 1e-4: 1; 1e-8: 2; 1e-10: 3), each step one evaluation (~0.9 us) and one
+  banded factorisation (~1 us), plus the certificate's at the answer; the rest is
+  calling the compiled loop (29 arguments, ~2 us) and building the SolveResult.
+  scipy's hybr needs ~8-15 function evaluations, one dense Jacobian and MINPACK's
+  O(n^2) updates. How the target is read: the peer is hybr with the analytic Jacobian
+  as a user writes it, on the project's numpy energy (the issue expects a compiled
+  kernel to be what gets the project to 50x, so the peer does not get that kernel):
+  ~50-60x slower, first row of the table. Like for like, with hybr calling the
+  project's compiled kernel too, it is only ~8-10x slower (second row, not met): there
+  the floor is Python's cost of one call into the kernel per hybr evaluation against
+  our single call, and 50x would need the whole solve below ~2.5 us, less than our
+  compiled arithmetic alone. A `Twin.update` adds the command check, the energy of
+  the new stiffness and the adopted State (whose points and capacitance are computed
+  only when read): ~45 us in all.
 * The `linear` level costs about what a tolerance-1e-4 full solve costs at N = 3
   (one evaluation and one factorisation against three, but the same Python around
   them); its gain grows with N, where the factorisations dominate (N = 100 table).

@@ -135,6 +135,9 @@ def newton_step(energy: Energy, q: np.ndarray, m: _Model):
         pd, x, V, gz, Hz, p = kernels.tangent_step(energy, q, m.s, m.e_ref)
         if pd:
             return True, x, V, gz, Hz, p
+        # Not positive definite (the same test as below): the kernel stopped at the
+        # failing pivot, so the scaled band it wrote is partial; the path below
+        # reports the whole one.
     V, g, band = energy.evaluate(q)
     gz = g * m.s / m.e_ref
     Hz = band * _band_scale(m, band.shape[1])
@@ -202,8 +205,11 @@ def mirror_pins(energy: Energy) -> np.ndarray:
     mirror x -> L + d - x, theta -> -theta, taxel i <-> N + 1 - i; for odd N that maps
     the middle spacer onto itself with theta -> -theta, so on the symmetric branch its
     rotation is exactly 0. (The outer spacers rotate, ~0.2 rad at nominal values.)
-    Empty for even N or any asymmetry.
+    Empty for even N, any asymmetry, or where the compiled kernel (which holds pins)
+    does not cover the energy.
     """
+    if kernels.backend() != 'numba' or not kernels.supports(energy):
+        return kernels.NO_PINS
     m = _model(energy.geometry, energy)
     if m.mirror_pins is None:           # the scene's part, once per geometry
         scene = energy.geometry.scene
@@ -233,23 +239,34 @@ def solve_reduced(energy: Energy, q0: np.ndarray, *, tol: float, max_iter: int, 
     """The reduced model, certified against the full one (finish: full solve if it fails).
 
     Reduced: without gravity (``drop_gravity``, when the scene has any) and with the
-    coordinates ``pins`` held at 0 (:func:`mirror_pins`). The certificate is one
-    evaluation and one factorisation of the *full* model at the reduced answer: its
-    Hessian positive definite and its Newton correction <= tol, exactly what 'full'
-    requires of its own answer.
+    coordinates ``pins`` held at 0 (:func:`mirror_pins`), where the start is already
+    within tol of 0 there (the twin is on the symmetric branch: a pin must not move it
+    to another one). The certificate is one evaluation and one factorisation of the
+    *full* model at the reduced answer: its Hessian positive definite and its Newton
+    correction <= tol, exactly what 'full' requires of its own answer. A pinned answer
+    whose full Hessian is not positive definite (the symmetric branch is unstable, an
+    antisymmetric mode the pin cannot see) is solved again without the pin.
     """
     t0 = time.perf_counter()
     m = model or _model(energy.geometry, energy)
     drop_gravity = drop_gravity and energy.gravity_gradient is not None
+    q0 = np.asarray(q0, dtype=float)
+    if len(pins) and not np.all(np.abs(q0[pins] / m.s[pins]) <= tol):
+        pins = kernels.NO_PINS
     if not drop_gravity and not len(pins):       # nothing to drop: the full model
         return solve_full(energy, q0, tol=tol, max_iter=max_iter, max_step=max_step, model=m)
-    q0 = np.array(q0, dtype=float)
-    q0[pins] = 0.0
-    r = solve_full(reduced_energy(energy) if drop_gravity else energy, q0, tol=tol,
+    start = q0.copy()
+    start[pins] = 0.0
+    r = solve_full(reduced_energy(energy) if drop_gravity else energy, start, tol=tol,
                    max_iter=max_iter, max_step=max_step, model=m, pins=pins)
     if not r.ok:
         return r
+    if len(pins) and not np.all(r.x[pins] == 0.0):
+        pins = kernels.NO_PINS     # the trust-region fallback took over: it does not pin
     pd, _, V_full, gz, Hz, p = newton_step(energy, r.x, m)
+    if len(pins) and not pd:
+        return solve_reduced(energy, q0, tol=tol, max_iter=max_iter, max_step=max_step,
+                             model=m, finish=finish, drop_gravity=drop_gravity)
     pn = float(np.max(np.abs(p))) if pd else float('inf')
     verified = pd and pn <= tol
     if not verified and finish:

@@ -336,7 +336,8 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
     """Banded Cholesky of the scaled matrix D A D / e_ref (D = diag(s)) = R^T R, on
     transposed upper band storage (n, u + 1), u = 10: A[j, u + i - j] = H[i, j]. False
     when not positive definite: a pivot <= 0, or below PIVOT_FLOOR times the largest
-    diagonal entry met so far (singular to float64). Right-looking (each pivot's column scaled by the
+    diagonal entry (singular to float64; the test of solver.positive_definite_factor).
+    Right-looking (each pivot's column scaled by the
     reciprocal of the pivot, then a rank-1 update of the u x u block after it), so the
     dependency chain from one pivot to the next is a few operations long. The scaling is
     applied on the fly as each row enters the active block: one pass over A, which also
@@ -348,7 +349,9 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
     n = A.shape[0]
     U = 10
     l = np.zeros(U + 1)
-    dmax = 0.0                          # largest diagonal entry of the rows entered so far
+    dmax = 0.0                          # largest scaled diagonal entry (one pass first)
+    for j in range(n):
+        dmax = max(dmax, A[j, U] * s[j] * s[j] / e_ref)
     for i in range(min(U, n)):          # the first rows, with their unused corner zeroed
         si = s[i] / e_ref
         for c in range(U + 1):
@@ -356,7 +359,6 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
             v = A[i, c] * s[jc] * si if jc >= 0 else 0.0
             R[i, c] = v
             Hz[i, c] = v
-        dmax = max(dmax, Hz[i, U])
     for k in range(n):
         if k + U < n:                   # row k + U enters the active block
             i = k + U
@@ -365,7 +367,6 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
                 v = A[i, c] * s[k + c] * si
                 R[i, c] = v
                 Hz[i, c] = v
-            dmax = max(dmax, Hz[i, U])
         d = R[k, U]
         if not (d > 0.0 and d >= PIVOT_FLOOR * dmax):
             return False

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -172,6 +173,8 @@ class TwinNode(Node):
                     cmd = c
             if cmd is not None:
                 self._solve(cmd)
+            elif (self._level, self._kind) != self._told:   # only refusals, and they are news
+                self._publish_diagnostics(getattr(self, '_last_solve', self._shown))
 
     def _parse(self, topic: str, msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
         """(activation (N,), voltage (N,) or None) of a command message; CommandError if bad."""
@@ -304,8 +307,11 @@ def _queued(sub: Subscription) -> Iterator[Any]:
     than the take loop cannot keep this callback from returning.
     """
     for _ in range(sub.qos_profile.depth):
-        with sub.handle:
-            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        try:
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        except InvalidHandle:       # destroyed meanwhile (shutdown), as rclpy handles it
+            return
         if taken is None:
             return
         yield taken[0]
