@@ -77,15 +77,27 @@ def spacer_error(task: Task, q: np.ndarray) -> float:
     return float(np.max(np.hypot(*(G - G0).T)))
 
 
-def _time(fn, repeats: int, budget: float = 2.0):
-    """(median time, last result); fewer repeats when one call is slow."""
-    times, out = [], None
+def _time(fn, repeats: int, budget: float = 2.0, min_time: float = 0.05):
+    """(median time, last result) of ``fn()``, the same way for every method.
+
+    The first call is a warm-up, not timed (caches, lazily built constants), unless it
+    alone takes more than a tenth of the budget: then it is the one sample. After it, at
+    least ``repeats`` calls and at least ``min_time`` seconds of them (a 10 us solve is
+    timed thousands of times, not 9), at most ``budget`` seconds.
+    """
+    t0 = time.perf_counter()
+    out = fn()
+    first = time.perf_counter() - t0
+    if first > 0.1 * budget:
+        return first, out
+    times = []
     t_start = time.perf_counter()
-    for k in range(repeats):
+    while True:
         t0 = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t0)
-        if time.perf_counter() - t_start > budget and k >= 0:
+        elapsed = time.perf_counter() - t_start
+        if (len(times) >= repeats and elapsed >= min_time) or elapsed > budget:
             break
     return statistics.median(times), out
 
