@@ -82,7 +82,7 @@ def test_fast_path_falls_back_on_hard_starts():
     twin = Twin(load_scene(None))
     energy = Energy(twin.geometry, effective_de_stiffness(np.zeros(3), twin.scene))
     m = fidelity._model(twin.geometry, energy)
-    status = kernels.newton_solve(energy, twin.geometry.q_flat, m.s, m.e_ref, m.norm_scale,
+    status = kernels.newton_solve(energy, twin.geometry.q_flat, m.s, m.energy, m.norm_scale,
                                   1e-10, 100, 0.25)[0]
     assert status != kernels.CONVERGED
     r = fidelity.solve_full(energy, twin.reference.q, tol=1e-10, max_iter=100, max_step=0.25)
@@ -167,7 +167,7 @@ def test_pinned_newton_holds_the_pin_and_minimises_the_rest(full_twin):
     r = fidelity.solve_full(energy, q0, tol=1e-12, max_iter=100, max_step=0.25, pins=pin)
     assert r.ok
     assert r.x[pin[0]] == 0.01
-    gz = energy.gradient(r.x) * m.s / m.e_ref
+    gz = energy.gradient(r.x) * m.s / m.energy
     free = np.ones(energy.n, bool)
     free[pin] = False
     assert np.max(np.abs(gz[free])) < 1e-9

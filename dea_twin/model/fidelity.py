@@ -73,18 +73,14 @@ MESSAGES = {
 AUTO_MARGIN = 0.1     # auto picks 'reduced' when the gravity shift <= AUTO_MARGIN * tol
 
 
-@dataclasses.dataclass
-class _Model:
-    """Per-geometry constants of the fast path (the Scaling, the gravity-shift bound, the
-    mirror pins)."""
+class _Model(Scaling):
+    """The Scaling of one geometry, with what the fast path proves about it once: the
+    gravity-shift bound and the scene's part of the mirror pins."""
 
-    s: np.ndarray
-    length: float
-    stiffness: float
-    e_ref: float
-    norm_scale: float
-    gravity_shift: float | None = None     # |H^-1 f|_inf at the reference, units of L_ref
-    mirror_pins: np.ndarray | None = None  # the pins of a mirror-symmetric command (scene's part)
+    def __init__(self, energy: Energy):
+        super().__init__(energy)
+        self.gravity_shift: float | None = None   # |H^-1 f|_inf at the reference, L_ref units
+        self.mirror_pins: np.ndarray | None = None
 
 
 _MODELS: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
@@ -93,8 +89,7 @@ _MODELS: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
 def _model(geometry, energy: Energy) -> _Model:
     m = _MODELS.get(geometry)
     if m is None:
-        sc = Scaling(energy)
-        m = _MODELS[geometry] = _Model(sc.s, sc.length, sc.stiffness, sc.energy, sc.norm_scale)
+        m = _MODELS[geometry] = _Model(energy)
     return m
 
 
@@ -110,7 +105,7 @@ def solve_full(energy: Energy, q0: np.ndarray, *, tol: float, max_iter: int, max
     t0 = time.perf_counter()
     m = model or _model(energy.geometry, energy)
     status, q, it, ev, V, gmax, Hz, pn, first = kernels.newton_solve(
-        energy, q0, m.s, m.e_ref, m.norm_scale, tol, max_iter, max_step, pins)
+        energy, q0, m.s, m.energy, m.norm_scale, tol, max_iter, max_step, pins)
     if status != CONVERGED:
         # The trust-region solver from the same start: the fallback is exactly the
         # solver the project had without the fast path (its iterations are added).
@@ -132,15 +127,15 @@ def newton_step(energy: Energy, q: np.ndarray, m: _Model):
     (11, n), scaled Newton step p (n,) or None). Compiled where the kernel covers the
     energy, else numpy/LAPACK."""
     if kernels.backend() == 'numba' and kernels.supports(energy):
-        pd, x, V, gz, Hz, p = kernels.tangent_step(energy, q, m.s, m.e_ref)
+        pd, x, V, gz, Hz, p = kernels.tangent_step(energy, q, m.s, m.energy)
         if pd:
             return True, x, V, gz, Hz, p
         # Not positive definite (the same test as below): the kernel stopped at the
         # failing pivot, so the scaled band it wrote is partial; the path below
         # reports the whole one.
     V, g, band = energy.evaluate(q)
-    gz = g * m.s / m.e_ref
-    Hz = band * _band_scale(m, band.shape[1])
+    gz = m.gradient(g)
+    Hz = band * m.band_scale
     R = positive_definite_factor(Hz) if np.all(np.isfinite(Hz)) else None
     if R is None:
         return False, None, V, gz, Hz, None
@@ -158,7 +153,7 @@ def solve_linear(energy: Energy, q0: np.ndarray, *, tol: float,
     if not pd:      # not even a local minimum to linearise about
         return SolveResult(x=np.array(q0, float), converged=False, stable=False, status=3,
                            message='linearised update: the Hessian at the last equilibrium is '
-                                   'not positive definite', residual=_force(gz, m),
+                                   'not positive definite', residual=m.force(gz),
                            error_estimate=float('nan'), solve_time=time.perf_counter() - t0,
                            **common)
     pn = float(np.max(np.abs(p)))
@@ -166,27 +161,12 @@ def solve_linear(energy: Energy, q0: np.ndarray, *, tol: float,
     if pn <= tol:      # q0 is already an equilibrium of the new stiffness: verified
         return SolveResult(x=np.array(q0, float), converged=True, stable=True, status=CONVERGED,
                            message='converged to a verified minimum (no step needed)',
-                           residual=_force(gz, m), error_estimate=pn * m.length,
+                           residual=m.force(gz), error_estimate=pn * m.length,
                            solve_time=time.perf_counter() - t0, **common)
     return SolveResult(x=x, converged=False, stable=True, status=LINEARISED,
                        message=MESSAGES[LINEARISED], residual=float('nan'),
                        error_estimate=float('nan'), solve_time=time.perf_counter() - t0,
                        **common)
-
-
-def _band_scale(m: _Model, n: int) -> np.ndarray:
-    bs = getattr(m, '_band_scale', None)
-    if bs is None:
-        u = 10
-        bs = np.zeros((u + 1, n))
-        for d in range(min(u, n - 1) + 1):
-            bs[u - d, d:] = m.s[:n - d] * m.s[d:] / m.e_ref
-        m._band_scale = bs
-    return bs
-
-
-def _force(gz: np.ndarray, m: _Model) -> float:
-    return float(np.max(np.abs(gz), initial=0.0)) * m.stiffness * m.length
 
 
 def reduced_energy(energy: Energy) -> Energy:
@@ -276,7 +256,7 @@ def solve_reduced(energy: Energy, q0: np.ndarray, *, tol: float, max_iter: int, 
                                    solve_time=time.perf_counter() - t0)
     what = _dropped(drop_gravity, pins)
     return dataclasses.replace(
-        r, energy=V_full, residual=_force(gz, m), error_estimate=pn * m.length, hessian=Hz,
+        r, energy=V_full, residual=m.force(gz), error_estimate=pn * m.length, hessian=Hz,
         stable=pd, converged=verified, status=CONVERGED if verified else REDUCED_UNVERIFIED,
         message=(f'converged to a verified minimum (reduced model: {what}; within tol of the '
                  f'full model)' if verified else f'{MESSAGES[REDUCED_UNVERIFIED]} ({what})'),
@@ -295,12 +275,12 @@ def gravity_shift(twin) -> float:
         m.gravity_shift = 0.0
         return 0.0
     _, _, band = energy.evaluate(twin.reference.q)
-    Hz = band * _band_scale(m, band.shape[1])
+    Hz = band * m.band_scale
     R = positive_definite_factor(Hz)
     if R is None:           # a reference that is no minimum: no bound, never 'reduced'
         m.gravity_shift = float('inf')
         return m.gravity_shift
-    fz = energy.gravity_gradient * m.s / m.e_ref
+    fz = m.gradient(energy.gravity_gradient)
     m.gravity_shift = float(np.max(np.abs(cho_solve_banded((R, False), fz, check_finite=False))))
     return m.gravity_shift
 
