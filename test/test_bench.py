@@ -1,9 +1,5 @@
 """`dea-twin bench --quick` end to end (without the ROS latency part: test/ros covers it)."""
 
-import json
-import subprocess
-import sys
-
 
 def test_bench_quick_runs(tmp_path, monkeypatch):
     from dea_twin.bench import scaling, workprecision

@@ -55,7 +55,8 @@ def _fmt(x: float, unit: str = '') -> str:
 
 def latency(rounds: int) -> dict | None:
     """Run dea_twin.ros.latency in a child process on loopback DDS, a domain in 100..140."""
-    domain = 100 + os.getpid() % 41
+    from ..ros.env import own_domain
+    domain = own_domain(first=100, count=41)
     try:
         out = subprocess.run([sys.executable, '-m', 'dea_twin.ros.latency', '--rounds',
                               str(rounds), '--domain', str(domain), '--json'],

@@ -134,7 +134,7 @@ def taxel_command(msg: JointState, n: int) -> tuple[str, dict[int, float]]:
     values = pos or eff
     if len(values) != len(names):
         raise CommandError(f'taxel command has {len(names)} names but {len(values)} values')
-    known = {f'taxel_{i + 1}': i for i in range(n)}
+    known = {name: i for i, name in enumerate(taxel_names(n))}
     out: dict[int, float] = {}
     for name, v in zip(names, values):
         if name not in known:

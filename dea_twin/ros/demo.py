@@ -10,32 +10,19 @@ recorder are stopped with SIGINT, so the recording is finished and complete.
 
 from __future__ import annotations
 
-import os
 import pathlib
-import signal
 import subprocess
 import sys
 import time
 
-from .env import loopback_env
+from .env import loopback_env, own_domain, stop_process
 
 SCENE = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'three_taxel.yaml'
 
 
-def _domain() -> int:
-    env = os.environ.get('DEA_TWIN_DEMO_DOMAIN')
-    return int(env) if env else 60 + os.getpid() % 40
-
-
-def _stop(proc: subprocess.Popen, name: str, timeout: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            print(f'demo: {name} did not stop on SIGINT; killing it', file=sys.stderr)
-            proc.kill()
-            proc.wait()
+def _stop(proc: subprocess.Popen, name: str) -> int:
+    if not stop_process(proc):
+        print(f'demo: {name} did not stop on SIGINT; killed it', file=sys.stderr)
     return proc.returncode
 
 
@@ -44,7 +31,7 @@ def run_session(out_dir: pathlib.Path) -> int:
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     mcap, png = out_dir / 'demo.mcap', out_dir / 'demo.png'
-    domain = _domain()
+    domain = own_domain('DEA_TWIN_DEMO_DOMAIN')
     env = loopback_env(domain)
     py = [sys.executable, '-m', 'dea_twin.cli']
     print(f'demo: ROS 2 session on loopback, ROS_DOMAIN_ID={domain}, scene {SCENE.name}')

@@ -10,12 +10,15 @@ tests) runs with
 
 :func:`loopback_env` builds that environment for a child process;
 :func:`ensure_loopback` checks (and completes) it in this process before rclpy
-starts. Importing this module never imports rclpy.
+starts; :func:`own_domain` picks a domain for a run and :func:`stop_process` ends a
+child cleanly. Importing this module never imports rclpy.
 """
 
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
 from pathlib import Path
 from typing import Mapping
 
@@ -93,3 +96,26 @@ def ensure_loopback() -> dict[str, str]:
         raise DdsEnvironmentError(f'ROS_DOMAIN_ID {dom!r} is not an integer') from None
     return {k: os.environ[k] for k in ('FASTRTPS_DEFAULT_PROFILES_FILE',
                                        'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')}
+
+
+def own_domain(variable: str | None = None, first: int = 60, count: int = 40) -> int:
+    """A ROS_DOMAIN_ID for this run: ``$variable`` when that is set, else
+    ``first + pid % count`` (so concurrent runs on one machine rarely meet)."""
+    value = os.environ.get(variable) if variable else None
+    return _check_domain(int(value)) if value else first + os.getpid() % count
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0,
+                 sig: int = signal.SIGINT) -> bool:
+    """Stop a child ROS process with ``sig`` (SIGINT: it finishes its work, e.g. a
+    recording); kill it after ``timeout`` s. True when it stopped on the signal."""
+    if proc.poll() is not None:
+        return True
+    proc.send_signal(sig)
+    try:
+        proc.wait(timeout)
+        return True
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        return False

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -133,16 +132,6 @@ def measure(rounds: int = 300, timeout: float = 1.0, warmup: int = 10) -> tuple[
     return Stats.of('dea_twin', twin, lost['twin']), Stats.of('echo', echo, lost['echo'])
 
 
-def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--rounds', type=int, default=300)
@@ -153,9 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.echo:
         return echo_main()
-    from .env import loopback_env
-    domain = args.domain if args.domain is not None else int(
-        os.environ.get('ROS_DOMAIN_ID') or 60 + os.getpid() % 40)
+    from .env import loopback_env, own_domain, stop_process
+    domain = args.domain if args.domain is not None else own_domain('ROS_DOMAIN_ID')
     env = loopback_env(domain)
     os.environ.update(env)
     procs = [
@@ -172,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         rclpy.try_shutdown()
         for p in procs:
-            _stop(p)
+            stop_process(p)
     if args.json:
         print(json.dumps({'domain': domain, 'results': [asdict(twin), asdict(echo)]}, indent=2))
     else:

@@ -80,7 +80,6 @@ class TwinNode(Node):
         # cache) the fast path's kernels, so the first command is not the one to
         # pay for it. Twin.solve leaves the twin as it is.
         self._twin.solve(self._twin.state.activation, self._twin.state.q)
-        self._names = [f'taxel_{i + 1}' for i in range(scene.n)]
 
         pub = lambda name, t: self.create_publisher(t, name, TOPIC_BY_NAME[name].qos)  # noqa: E731
         from diagnostic_msgs.msg import DiagnosticArray

@@ -19,21 +19,16 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy', reason='rclpy (ros-jazzy-rclpy) is not installed')
 
-from dea_twin.ros.env import loopback_env  # noqa: E402
+from dea_twin.ros.env import loopback_env, own_domain, stop_process  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SCENE = ROOT / 'config' / 'three_taxel.yaml'
 
 
-def _domain() -> int:
-    env = os.environ.get('DEA_TWIN_TEST_DOMAIN')
-    return int(env) if env else 60 + os.getpid() % 40
-
-
 @pytest.fixture(scope='session')
 def ros_env() -> dict[str, str]:
     """The loopback DDS environment of this run, applied to this process; rclpy initialised."""
-    env = loopback_env(_domain())
+    env = loopback_env(own_domain('DEA_TWIN_TEST_DOMAIN'))
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     rclpy.init()
@@ -75,14 +70,8 @@ class Processes:
         return ''
 
     def stop(self, proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10) -> int:
-        if proc.poll() is None:
-            proc.send_signal(sig)
-            try:
-                proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-                raise AssertionError(f'process did not stop on signal {sig}:\n{self.log(proc)}')
+        if not stop_process(proc, timeout, sig):
+            raise AssertionError(f'process did not stop on signal {sig}:\n{self.log(proc)}')
         return proc.returncode
 
     def stop_all(self) -> None:
