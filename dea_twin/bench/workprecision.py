@@ -12,6 +12,7 @@ from __future__ import annotations
 import statistics
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.optimize as so
@@ -178,14 +179,11 @@ def run_task(task: Task, repeats: int, quick: bool) -> list[Line]:
     return lines
 
 
-def _with_tol(twin: Twin, tol: float, level: str):
-    """A view of the twin with another tolerance (for fidelity.solve_result)."""
-    class _T:
-        pass
-    t = _T()
-    t.scene = twin.scene.replace(solver_tolerance=tol, fidelity=level)
-    t.geometry, t.reference, t.max_step = twin.geometry, twin.reference, twin.max_step
-    return t
+def _with_tol(twin: Twin, tol: float, level: str) -> SimpleNamespace:
+    """A view of the twin with another tolerance (what fidelity.solve_result reads)."""
+    return SimpleNamespace(scene=twin.scene.replace(solver_tolerance=tol, fidelity=level),
+                           geometry=twin.geometry, reference=twin.reference,
+                           max_step=twin.max_step)
 
 
 def plot(task: Task, lines: list[Line], path: str) -> None:
