@@ -144,12 +144,12 @@ def test_ring_down_frequency_matches_the_modes():
 
 
 # -- energy ------------------------------------------------------------------------------------
-@pytest.mark.parametrize('scheme', ['trbdf2', 'esdirk4'])
+@pytest.mark.parametrize('scheme', ['trbdf2', 'esdirk4', 'esdirk5'])
 def test_undamped_motion_conserves_kinetic_plus_potential_energy(scheme):
     """TR-BDF2 dissipates: T + V decays by about 1.5 rtol per period of the resolved mode
     (docs/DYNAMICS.md). Bound tested: 10 periods at rtol 1e-5 lose < 1 %, and never gain.
-    ESDIRK4 (the default) keeps T + V within 1e-3 over the 10 periods and gains at most
-    1e-4 between steps (its Hermite output, not the steps; measured ~1e-5)."""
+    ESDIRK5 (the default) and ESDIRK4 keep T + V within 1e-3 over the 10 periods and gain
+    at most 1e-4 between steps (their Hermite output, not the steps)."""
     twin = twin_of(gravity=0.0)
     u = np.array([1000.0, 2000.0, 3000.0])
     twin.update(voltage=u)
@@ -215,8 +215,11 @@ def test_energy_balance_with_damping_relaxation_and_resistance():
 # -- order -----------------------------------------------------------------------------------
 @pytest.mark.parametrize('scheme, order', [('trbdf2', 2), ('esdirk4', 4)])
 def test_measured_convergence_order(scheme, order):
-    """Fixed steps, h halved: the order of TR-BDF2 and of the default ESDIRK4 (at larger h
-    ESDIRK4 shows its stage order 2 on the stiff components: order reduction)."""
+    """Fixed steps, h halved: the order of TR-BDF2 and ESDIRK4 (at larger h ESDIRK4 shows
+    its stage order 2 on the stiff components: order reduction). ESDIRK5, the default,
+    has no clean window on this problem (order reduction above h ~ 4e-5, the 1e-13 m
+    floor below): its order conditions are checked below, its accuracy against rtol by
+    test_rtol_bounds_the_global_stroke_error."""
     twin = twin_of(mass_damping=50.0, electrode_resistance=2e6, de_relaxation_strength=0.2,
                    de_relaxation_time=0.005)
     d = response.dynamic_system(twin.system)
@@ -234,6 +237,39 @@ def test_measured_convergence_order(scheme, order):
     e3 = np.max(np.abs(finals[2] - finals[3]))
     orders = np.log2([e1 / e2, e2 / e3])
     assert np.all(orders > order - 0.2), orders
+
+
+def test_rtol_bounds_the_global_stroke_error():
+    """What rtol buys (docs/DYNAMICS.md): the largest stroke error of a whole ringing step
+    response, relative to the largest stroke, stays within 2 rtol at rtol 1e-3 .. 1e-5,
+    against scipy's LSODA at rtol 1e-10 on the same equations (it agrees with Radau at
+    rtol 1e-10, and with ESDIRK5 at fixed 5 us steps, to 2.4e-8; the local error is
+    controlled on every coordinate; controlled on the strokes alone it was ~50 rtol).
+    Every segment has its dashpot here, as in config/three_taxel_dynamic.yaml (the
+    limits of this bound are in docs/DYNAMICS.md)."""
+    from scipy.integrate import solve_ivp
+    from dea_twin.bench.dynamics import FirstOrder
+    twin = twin_of(mass_damping=30.0, de_damping=0.12, silicone_damping=0.2,
+                   bias_damping=10.0, electrode_resistance=1.5e6,
+                   de_relaxation_strength=0.15, de_relaxation_time=0.02)
+    u = np.array([1500.0, 0.0, 2500.0])
+    t = np.linspace(0, 0.03, 31)[1:]
+    d = response.dynamic_system(twin.system)
+    y0 = response.initial_state(twin, d)
+    fo = FirstOrder(twin, u)
+    ref = solve_ivp(fo.f, (0, t[-1]), fo.pack(y0), method='LSODA', t_eval=t, jac=fo.jac,
+                    rtol=1e-10, atol=1e-15)
+    assert ref.success
+    s_ref = ref.y[d.stroke_index].T
+    scale = np.max(np.abs(s_ref - y0.q[d.stroke_index]))
+    errors = []
+    for rtol in (1e-3, 1e-4, 1e-5):
+        twin.state = twin.reference
+        traj = twin.simulate(t, voltage=u, rtol=rtol)
+        assert traj.ok, traj.message
+        errors.append(np.max(np.abs(traj.G[:, :, 1] - s_ref)) / scale)
+        assert errors[-1] < 2 * rtol, (rtol, errors)
+    assert errors[0] > errors[1] > errors[2]
 
 
 @pytest.mark.parametrize('name', ['trbdf2', 'esdirk3', 'esdirk4', 'esdirk5'])

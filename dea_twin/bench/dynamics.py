@@ -38,8 +38,10 @@ DYNAMIC_KEYS = dict(dynamics='inertial', mass_damping=40.0, de_damping=0.16,
                     silicone_relaxation_time=0.1, electrode_resistance=1.0e6)
 
 
-OUR_SCHEMES = {'esdirk4': 'ESDIRK4 (dea_twin, default)', 'trbdf2': 'TR-BDF2 (dea_twin)',
-               'esdirk3': 'ESDIRK3 (dea_twin)', 'esdirk5': 'ESDIRK5 (dea_twin)'}
+DEFAULT_SCHEME = integrator.IntegratorOptions().scheme
+OUR_SCHEMES = {name: f"{label} (dea_twin{', default' if name == DEFAULT_SCHEME else ''})"
+               for name, label in (('esdirk5', 'ESDIRK5'), ('esdirk4', 'ESDIRK4'),
+                                   ('esdirk3', 'ESDIRK3'), ('trbdf2', 'TR-BDF2'))}
 SCIPY = ('solve_ivp Radau', 'solve_ivp BDF', 'solve_ivp LSODA')
 
 
@@ -377,18 +379,43 @@ def _fastest_scipy(records: list[dict], error: float):
     return r['wall_s'], r
 
 
-def equal_error_ratios(records: list[dict], scheme: str = 'esdirk4') -> list[dict]:
-    """Per point of ``scheme``: the fastest scipy run at an error no larger, and the ratio
-    of wall times (scipy / ours)."""
+def _scipy_at(records: list[dict], error: float):
+    """scipy's wall time at exactly ``error``: per method, its work-precision curve
+    interpolated log-log between the two runs that bracket the error (a method whose
+    runs do not bracket it is left out); the fastest method. (wall [s], method) or
+    (None, None)."""
+    best = (None, None)
+    for method in SCIPY:
+        pts = sorted((r['error'], r['wall_s']) for r in records
+                     if r['method'] == method and r['ok'] and r['error'] > 0)
+        for (e0, w0), (e1, w1) in zip(pts, pts[1:]):
+            if e0 <= error <= e1 and e1 > e0:
+                f = np.log(error / e0) / np.log(e1 / e0)
+                w = float(np.exp(np.log(w0) + f * np.log(w1 / w0)))
+                if best[0] is None or w < best[0]:
+                    best = (w, method)
+                break
+    return best
+
+
+def equal_error_ratios(records: list[dict], scheme: str = DEFAULT_SCHEME) -> list[dict]:
+    """Per point of ``scheme``: the ratio of wall times (scipy / ours) at equal error, two
+    ways: against scipy's curves interpolated to our error (:func:`_scipy_at`; 'ratio',
+    None where no scipy method brackets it) and against the fastest scipy run at an
+    error no larger ('ratio_run', which favours us where the next scipy run is much more
+    accurate than we are)."""
     out = []
     for r in records:
         if r.get('scheme') != scheme or not r['ok']:
             continue
         t_s, best = _fastest_scipy(records, r['error'])
+        t_i, method = _scipy_at(records, r['error'])
         out.append({'rtol': r['rtol'], 'error': r['error'], 'wall_s': r['wall_s'],
                     'scipy': None if best is None else f"{best['method']} rtol {best['rtol']:g}",
                     'scipy_wall_s': t_s,
-                    'ratio': None if t_s is None else t_s / r['wall_s']})
+                    'ratio_run': None if t_s is None else t_s / r['wall_s'],
+                    'scipy_interpolated': method, 'scipy_interpolated_wall_s': t_i,
+                    'ratio': None if t_i is None else t_i / r['wall_s']})
     return out
 
 
@@ -406,12 +433,16 @@ def targets(rec: dict, default_rtol: float) -> list[dict]:
     have = [r['ratio'] for r in ratios if r['ratio'] is not None]
     if at and at[0]['ratio'] is not None:
         a = at[0]
-        out.append({'target': '>= 20x faster than the fastest scipy integrator at equal error',
+        out.append({'target': '>= 20x faster than the fastest scipy integrator at equal error '
+                              '(the default rtol; scipy interpolated to our error)',
                     'measured': f"{a['ratio']:.1f}x at rtol {default_rtol:g} (error "
                                 f"{a['error']:.1e}: {a['wall_s'] * 1e3:.2f} ms against "
-                                f"{a['scipy']} {a['scipy_wall_s'] * 1e3:.1f} ms); "
-                                f"{min(have):.1f}x .. {max(have):.1f}x over the rtol points",
-                    'met': bool(min(have) >= 20)})
+                                f"{a['scipy_interpolated']} "
+                                f"{a['scipy_interpolated_wall_s'] * 1e3:.1f} ms; against its "
+                                f"nearest more accurate run, {a['scipy']}: "
+                                f"{a['ratio_run']:.1f}x); {min(have):.1f}x .. {max(have):.1f}x "
+                                'over the rtol points scipy brackets',
+                    'met': bool(a['ratio'] >= 20)})
     rows = sorted((r for r in rec['real_time_factor'] if r['taxels'] == 100),
                   key=lambda r: -r['simulated_s'])
     if rows:
@@ -460,15 +491,21 @@ def markdown(rec: dict, default_rtol: float) -> str:
         s.append(f"| {r['method']} | {r['rtol']:g} | {r['error']:.2e} | {r['wall_s'] * 1e3:.3g} | "
                  f"{r['steps'] if ours else r['f_evaluations']} | "
                  f"{r['newton'] if ours else r['jacobians']} |")
-    s.append('\nAt equal error (our point against the fastest scipy run whose error is no '
-             'larger):\n')
-    s.append('| rtol | error | ESDIRK4 [ms] | fastest scipy at <= that error | scipy [ms] '
-             '| ratio |')
-    s.append('|---:|---:|---:|---|---:|---:|')
+    s.append('\nAt equal error: our point against the work-precision curves of scipy interpolated '
+             'log-log to our error (the fastest method whose runs bracket it), and against '
+             'the fastest scipy run whose error is no larger (that run is more accurate than '
+             'ours, so this ratio favours us):\n')
+    s.append(f'| rtol | error | {OUR_SCHEMES[DEFAULT_SCHEME]} [ms] | scipy at that error '
+             '[ms] | ratio | fastest scipy run at <= that error | [ms] | ratio |')
+    s.append('|---:|---:|---:|---|---:|---|---:|---:|')
+
     for r in equal_error_ratios(wp):
-        s.append(f"| {r['rtol']:g} | {r['error']:.2e} | {r['wall_s'] * 1e3:.3g} | {r['scipy']} | "
-                 + ('n/a | n/a |' if r['ratio'] is None else
-                    f"{r['scipy_wall_s'] * 1e3:.3g} | {r['ratio']:.1f}x |"))
+        s.append(f"| {r['rtol']:g} | {r['error']:.2e} | {r['wall_s'] * 1e3:.3g} | "
+                 + ('n/a | n/a' if r['ratio'] is None else
+                    f"{r['scipy_interpolated']} {r['scipy_interpolated_wall_s'] * 1e3:.3g} | "
+                    f"{r['ratio']:.1f}x") + ' | '
+                 + ('n/a | | n/a |' if r['ratio_run'] is None else
+                    f"{r['scipy']} | {r['scipy_wall_s'] * 1e3:.3g} | {r['ratio_run']:.1f}x |"))
     sr = rec['step_response']
     s.append(f"\nWhole `Twin.simulate` of that response (51 output times, default rtol "
              f"{sr['rtol']:g}): {sr['wall_s'] * 1e3:.2f} ms, of which the integrator "

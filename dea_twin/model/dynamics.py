@@ -32,12 +32,13 @@ All compiled functions here take the packed constants ``P`` of
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from .energy import SceneTerms, band_to_dense
 from .errors import SceneError
-from .geometry import BLOCK, Q_GY
+from .geometry import BLOCK, Q_GY, Q_TH
 from .kernels import SPRING_HEADS, SPRING_TAILS, local, separation
 from .sensing import EPS0, annulus_area
 from .solver import Scaling
@@ -166,6 +167,15 @@ class DynamicSystem:
     @property
     def has_resistance(self) -> bool:
         return bool(np.any(self.R > 0))
+
+    @cached_property
+    def error_weights(self) -> np.ndarray:
+        """(n,) [1, m/rad]: the length each coordinate's error is measured in, for the
+        step's error control: 1 for the points (m), r_i for theta_i (the displacement of
+        the spacer's rim)."""
+        w = np.ones(self.n)
+        w[Q_TH::BLOCK] = self.scene.spacer_radius
+        return w
 
     @property
     def stroke_index(self) -> np.ndarray:

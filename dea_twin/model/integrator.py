@@ -37,9 +37,12 @@ and the iteration contracts by at least 2 per iteration, else re-evaluated at th
 current iterate. The tangent drops two small non-symmetric terms (dD/dq q', and the
 change of a with C(q) when R > 0); the iteration converges linearly, to ``newton_tol``.
 
-**Output.** Inertial: the quintic Hermite interpolant of q on each step (q, q', q''
-at both ends; q' its derivative), e, Q and the energy terms cubic Hermite with their
-rates, so output times do not limit the step. Quasi-static:
+**Output.** Inertial: the quintic Hermite interpolant of q, e and Q on each step
+(values, first and second derivatives at both ends: q'' from the stage, e'' and Q''
+from the branch and electrode laws; q' the derivative of q's), O(h^6), one order above
+the highest scheme's, so output times neither limit the step nor the accuracy (a cubic
+for e and Q, O(h^4), was the error of ESDIRK5's long steps on an RC charge); the energy
+terms cubic Hermite with their powers. Quasi-static:
 steps end on the output times. The energy terms (dissipated, work by the sources)
 are the tableau's quadrature (weights b) of their powers at the stages (quasi-static
 work: the trapezoidal rule in a along the stages).
@@ -199,7 +202,7 @@ class IntegratorOptions:
     newton_tol: float = 0.0
     max_newton: int = 12
     max_steps: int = 1_000_000
-    scheme: str = 'esdirk4'     # or 'trbdf2', 'trapezoidal' (fixed steps only): TABLEAUS
+    scheme: str = 'esdirk5'     # or 'esdirk4', 'trbdf2', 'trapezoidal' (fixed steps only)
 
     def __post_init__(self):
         for name in ('rtol', 'stroke_scale'):
@@ -240,8 +243,8 @@ class RawTrajectory:
 class StepperMemory:
     """What the compiled loop keeps from one call of a chain to the next: flags (5,) =
     (c of the factor, Newton eta, factor valid, just rejected, rates valid), the factor
-    (bT (n, 11), dinv (n,)) and the packed end of the last step (rates: its q'', e', Q'
-    are the next call's first rates)."""
+    (bT (n, 11), dinv (n,)) and the packed end of the last step (rates: its q'', e', e'',
+    Q', Q'' are the next call's first rates)."""
 
     flags: np.ndarray
     bT: np.ndarray
@@ -261,9 +264,9 @@ class StepperMemory:
 @dataclass(frozen=True)
 class Segment:
     """One accepted step [t0, t1] of the inertial level, both ends packed (q, q', q'', e,
-    e', Q, Q'; :func:`_pack_end`), for states at times inside it (:func:`segment_state`)."""
+    e', e'', Q, Q', Q''; :func:`_pack_end`), for states at times inside it (:func:`segment_state`)."""
 
-    data: np.ndarray       # (2, 3 n + 10 N)
+    data: np.ndarray       # (2, 3 n + 15 N)
     t0: float
     t1: float
 
@@ -342,7 +345,7 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
     stats = np.zeros(11)
     tab = TABLEAUS[o.scheme]
     overshoot = bool(overshoot) and level == INERTIAL and not o.fixed_step
-    seg = np.zeros((2, 3 * n + 10 * N)) if overshoot else np.zeros((2, 1))
+    seg = np.zeros((2, 3 * n + 15 * N)) if overshoot else np.zeros((2, 1))
     if memory is None or memory.bT.shape[0] != n:
         memory = StepperMemory.new(n, N)
     rates0 = memory.rates if memory.rates is not None else np.zeros(1)
@@ -356,7 +359,7 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
                       np.ascontiguousarray(s.de_relaxation_time, dtype=float), crossed, energy,
                       out_q, out_v, out_e, out_Q, out_E, stats, tab.A, tab.err, tab.c,
                       tab.time_order, tab.expo, overshoot, seg, memory.flags, memory.bT,
-                      memory.dinv, rates0)
+                      memory.dinv, rates0, dsys.error_weights)
     wall = time.perf_counter() - t0
     K = int(stats[S_OUTPUTS])
     h_next = float(stats[S_H]) if not o.fixed_step and stats[S_H] > 0 else y0.h
@@ -605,8 +608,8 @@ def _filter_rhs(eq, ev, ee, eQ, c, level, q, Q, C, vde, L, UX, UY, UT, P, rhs):
 
 
 @_jit
-def _pack_end(out, q, v, a, e, fe, Q, fQ):
-    """One end of a step into out (3 n + 10 N,): q, q', q'', e (N, 4), e', Q, Q'."""
+def _pack_end(out, q, v, a, e, fe, se, Q, fQ, sQ):
+    """One end of a step into out (3 n + 15 N,): q, q', q'', e (N, 4), e', e'', Q, Q', Q''."""
     n = q.shape[0]
     N = Q.shape[0]
     for j in range(n):
@@ -618,8 +621,29 @@ def _pack_end(out, q, v, a, e, fe, Q, fQ):
         for k in range(4):
             out[o + 4 * i + k] = e[i, k]
             out[o + 4 * N + 4 * i + k] = fe[i, k]
-        out[o + 8 * N + i] = Q[i]
-        out[o + 9 * N + i] = fQ[i]
+            out[o + 8 * N + 4 * i + k] = se[i, k]
+        out[o + 12 * N + i] = Q[i]
+        out[o + 13 * N + i] = fQ[i]
+        out[o + 14 * N + i] = sQ[i]
+
+
+@_jit
+def _second_rates(v, fe, Q, fQ, L, UX, UY, UT, C, P, W, se, sQ):
+    """The second time derivatives of e and Q at a state (its geometry L, UX, UY, UT, C
+    current; inertial: v = q'), for the quintic dense output: tau e'' = l' - e', and
+    R Q'' = -(Q' / C - Q C' / C^2) (C' = dC/dlbar lbar'); sQ = 0 where R = 0 (there
+    Q = C u is taken from q). W (N, 5): scratch."""
+    tau, R = P[14], P[15]
+    N = L.shape[0]
+    _seg_rates(v, UX, UY, UT, W)
+    for i in range(N):
+        for k in range(4):
+            se[i, k] = (W[i, k] - fe[i, k]) / tau[i, k]
+        if R[i] > 0.0:
+            Cr = _dC(L, P, C, i) * 0.5 * (W[i, 1] + W[i, 2])
+            sQ[i] = -(fQ[i] / C[i] - Q[i] * Cr / (C[i] * C[i])) / R[i]
+        else:
+            sQ[i] = 0.0
 
 
 @kernels.jit_inline
@@ -631,9 +655,9 @@ def _cubic_weights(th):
 
 @kernels.jit_inline
 def _hermite_weights(th, hh):
-    """The interpolation weights on a step of length hh at th = (t - t0) / hh in [0, 1]:
-    quintic Hermite for q (H0..H5 on q, h q', h^2 q'' at both ends; D0..D5 their
-    t-derivatives, D3 = -D0, for q'), cubic Hermite (h00, h10, h01, h11) for e and Q."""
+    """The quintic Hermite weights on a step of length hh at th = (t - t0) / hh in [0, 1]:
+    H0..H5 on y, h y', h^2 y'' at both ends (q, e and Q); D0..D5 their t-derivatives
+    (D3 = -D0), for q'."""
     t2 = th * th
     t3 = t2 * th
     t4 = t3 * th
@@ -649,18 +673,16 @@ def _hermite_weights(th, hh):
     D2 = (th - 4.5 * t2 + 6.0 * t3 - 2.5 * t4) * hh
     D4 = -12.0 * t2 + 28.0 * t3 - 15.0 * t4
     D5 = (1.5 * t2 - 4.0 * t3 + 2.5 * t4) * hh
-    h00, h10, h01, h11 = _cubic_weights(th)
-    return H0, H1, H2, H3, H4, H5, D0, D1, D2, D4, D5, h00, h10, h01, h11
+    return H0, H1, H2, H3, H4, H5, D0, D1, D2, D4, D5
 
 
 @_jit
 def _hermite(seg, t0, t1, t, n, N, q, v, e, Q):
-    """The state at t in [t0, t1] on a step packed by :func:`_pack_end` (seg (2, 3 n + 10 N)):
-    q quintic Hermite, q' its derivative, e and Q cubic Hermite, as the integrator's output."""
+    """The state at t in [t0, t1] on a step packed by :func:`_pack_end` (seg (2, 3 n + 15 N)):
+    q, e and Q quintic Hermite, q' the derivative of q's, as the integrator's output."""
     hh = t1 - t0
     th = (t - t0) / hh
-    (H0, H1, H2, H3, H4, H5, D0, D1, D2, D4, D5,
-     h00, h10, h01, h11) = _hermite_weights(th, hh)
+    H0, H1, H2, H3, H4, H5, D0, D1, D2, D4, D5 = _hermite_weights(th, hh)
     a, b = seg[0], seg[1]
     hq = hh * hh
     for j in range(n):
@@ -672,10 +694,11 @@ def _hermite(seg, t0, t1, t, n, N, q, v, e, Q):
     for i in range(N):
         for k in range(4):
             m = o + 4 * i + k
-            e[i, k] = (h00 * a[m] + h10 * hh * a[m + 4 * N] + h01 * b[m]
-                       + h11 * hh * b[m + 4 * N])
-        m = o + 8 * N + i
-        Q[i] = h00 * a[m] + h10 * hh * a[m + N] + h01 * b[m] + h11 * hh * b[m + N]
+            e[i, k] = (H0 * a[m] + H1 * hh * a[m + 4 * N] + H2 * hq * a[m + 8 * N]
+                       + H3 * b[m] + H4 * hh * b[m + 4 * N] + H5 * hq * b[m + 8 * N])
+        m = o + 12 * N + i
+        Q[i] = (H0 * a[m] + H1 * hh * a[m + N] + H2 * hq * a[m + 2 * N]
+                + H3 * b[m] + H4 * hh * b[m + N] + H5 * hq * b[m + 2 * N])
 
 
 @_jit
@@ -691,12 +714,12 @@ def _stiffness_left(sa, g, tau, crossed, t):
 def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixed,
                newton_tol, max_newton, max_steps, gde, taude, crossed, energy,
                out_q, out_v, out_e, out_Q, out_E, stats, TA, TE, TC, TORDER, expo,
-               overshoot, seg, mem, bT, dinv, rates0):
+               overshoot, seg, mem, bT, dinv, rates0, werr):
     """The compiled loop of an ESDIRK tableau (TA (S, S) lower triangular, first row 0,
     one diagonal value; stiffly accurate: the solution is the last stage): TE (S,) the
     error weights (b - b_hat), TC (S,) the abscissae, TORDER (S,) the stages in time
     order, expo the step controller's exponent (1 / (embedded order + 1))."""
-    r, R, drop, s, e_ref = P[2], P[15], P[17], P[19], P[20]
+    r, gk, tau, R, drop, s, e_ref = P[2], P[13], P[14], P[15], P[17], P[19], P[20]
     N = r.shape[0]
     n = q.shape[0]
     T = t_out.shape[0]
@@ -741,6 +764,8 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
     sa_prev = np.empty(N)
     qrate = np.zeros(n)           # quasi-static: the rate of q over the last step
     Wq = np.empty((N, 5))
+    Se = np.zeros((2, N, 4))      # e'' at the start (0) and the end (1) of the step (inertial)
+    SQ = np.zeros((2, N))         # Q'' likewise
 
     for j in range(n):
         Yq[0, j] = q[j]
@@ -761,7 +786,11 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
         for i in range(N):
             for k in range(4):
                 Fe[0, i, k] = rates0[o + 4 * N + 4 * i + k]
-            FQ[0, i] = rates0[o + 9 * N + i]
+                Se[0, i, k] = rates0[o + 8 * N + 4 * i + k]
+            FQ[0, i] = rates0[o + 13 * N + i]
+            SQ[0, i] = rates0[o + 14 * N + i]
+    elif level == 0:
+        _second_rates(v, Fe[0], Q, FQ[0], L, UX, UY, UT, C, P, Wq, Se[0], SQ[0])
     Wp[0] = _work_power(v, Q, FQ[0], L, UX, UY, UT, C, level, P, DV[0])
     for i in range(N):
         sa_prev[i] = drop * Ya[0, i]
@@ -905,8 +934,14 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
             for j in range(n):
                 rhs[j] = s[j] * z[j]
             _seg_rates(rhs, UX, UY, UT, Wq)
+            for j in range(n):
+                err = max(err, abs(rhs[j]) * werr[j] / tol_s)
             for i in range(N):
-                err = max(err, abs(rhs[9 * i + 3]) / tol_s)
+                for k in range(4):
+                    if gk[i, k] != 0.0:
+                        # e = (psi_e + b (l - l0)) / (1 + b): the filtered error of e
+                        b = c / tau[i, k]
+                        err = max(err, abs((ee[i, k] + b * Wq[i, k]) / (1.0 + b)) / tol_s)
                 if R[i] > 0.0:
                     dl = 0.5 * (Wq[i, 1] + Wq[i, 2])
                     xQ = ((eQ[i] + c * YQ[sl, i] / (R[i] * C[i] * C[i]) * _dC(L, P, C, i) * dl)
@@ -963,6 +998,9 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                 tp, sp, lp = ts, sa, lf
             sa_prev[i] = drop * Ya[sl, i]
             left_prev[i] = _stiffness_left(sa_prev[i], gde[i], taude[i], crossed[i], t_new)
+        if level == 0:
+            _second_rates(Yv[sl], Fe[sl], YQ[sl], FQ[sl], L, UX, UY, UT, C, P, Wq, Se[1],
+                          SQ[1])
         # -- outputs in (t, t_new]
         t_lim = t_event if event >= 0 else t_new
         while k_out < T and t_out[k_out] <= t_lim + 1e-12 * hh:
@@ -970,10 +1008,9 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
             if th > 1.0:
                 th = 1.0
             if level == 0:
-                # q: quintic Hermite (q, q', q'' at both ends, O(h^6)); q' its derivative;
-                # e and Q cubic Hermite
-                (H0, H1, H2, H3, H4, H5, D0, D1, D2, D4, D5,
-                 h00, h10, h01, h11) = _hermite_weights(th, hh)
+                # q, e, Q: quintic Hermite (values, first and second derivatives at both
+                # ends, O(h^6)); q' the derivative of q's
+                H0, H1, H2, H3, H4, H5, D0, D1, D2, D4, D5 = _hermite_weights(th, hh)
                 hq = hh * hh
                 for j in range(n):
                     out_q[k_out, j] = (H0 * q[j] + H1 * hh * v[j] + H2 * hq * Fv[0, j]
@@ -983,10 +1020,12 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                                        + D4 * Yv[sl, j] + D5 * Fv[sl, j])
                 for i in range(N):
                     for k in range(4):
-                        out_e[k_out, i, k] = (h00 * e[i, k] + h10 * hh * Fe[0, i, k]
-                                              + h01 * Ye[sl, i, k] + h11 * hh * Fe[sl, i, k])
-                    out_Q[k_out, i] = (h00 * Q[i] + h10 * hh * FQ[0, i] + h01 * YQ[sl, i]
-                                       + h11 * hh * FQ[sl, i])
+                        out_e[k_out, i, k] = (H0 * e[i, k] + H1 * hh * Fe[0, i, k]
+                                              + H2 * hq * Se[0, i, k] + H3 * Ye[sl, i, k]
+                                              + H4 * hh * Fe[sl, i, k] + H5 * hq * Se[1, i, k])
+                    out_Q[k_out, i] = (H0 * Q[i] + H1 * hh * FQ[0, i] + H2 * hq * SQ[0, i]
+                                       + H3 * YQ[sl, i] + H4 * hh * FQ[sl, i]
+                                       + H5 * hq * SQ[1, i])
             else:
                 for j in range(n):
                     out_q[k_out, j] = Yq[sl, j]
@@ -995,7 +1034,7 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                     for k in range(4):
                         out_e[k_out, i, k] = Ye[sl, i, k]
                     out_Q[k_out, i] = YQ[sl, i]
-            # cubic Hermite in the energy terms too, with their rates at both ends
+            # the energy terms cubic Hermite, with their rates at both ends
             _, g10, g01, g11 = _cubic_weights(th)
             out_E[k_out, 0] = energy[0] + g10 * hh * Pw[0] + g01 * dE + g11 * hh * Pw[sl]
             out_E[k_out, 1] = (energy[1] + g10 * hh * Wp[0] + g01 * dW + g11 * hh * Wp[sl]
@@ -1003,8 +1042,9 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
             k_out += 1
         if overshoot and k_out == T:
             # the last step's ends: (q, q', q'', e, e', Q, Q') at t and at t_new
-            _pack_end(seg[0], q, v, Fv[0], e, Fe[0], Q, FQ[0])
-            _pack_end(seg[1], Yq[sl], Yv[sl], Fv[sl], Ye[sl], Fe[sl], YQ[sl], FQ[sl])
+            _pack_end(seg[0], q, v, Fv[0], e, Fe[0], Se[0], Q, FQ[0], SQ[0])
+            _pack_end(seg[1], Yq[sl], Yv[sl], Fv[sl], Ye[sl], Fe[sl], Se[1], YQ[sl], FQ[sl],
+                      SQ[1])
             stats[S_T_START] = t
             stats[S_T_END] = t_new
         if event >= 0:
@@ -1031,6 +1071,8 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                 e[i, k] = Ye[sl, i, k]
                 Ye[0, i, k] = e[i, k]
                 Fe[0, i, k] = Fe[sl, i, k]
+                Se[0, i, k] = Se[1, i, k]
+            SQ[0, i] = SQ[1, i]
             Q[i] = YQ[sl, i]
             YQ[0, i] = Q[i]
             FQ[0, i] = FQ[sl, i]
