@@ -1,11 +1,26 @@
 """The node in time (MODEL.md section 10): the zero-order hold of commands, the step
-timer's period, and the achieved real-time factor. No rclpy here; the node wires it.
+timer's period, the batch of steps per timer callback, and the achieved real-time
+factor. No rclpy here; the node wires it.
 
-When the scene's ``dynamics`` is not 'static', the node advances the twin by
-``time_step`` of simulated time on a timer of ``time_step / real_time_factor`` in ROS
-time (``real_time_factor`` 0: as fast as the executor runs). A command that arrives is
-held from the next step on, as hardware holds it (zero-order hold); a newer one that
+When the scene's ``dynamics`` is not 'static', the node advances the twin on a timer in
+ROS time, in steps of ``time_step`` of simulated time: ``time_step`` is the grid the
+command is held on (zero-order hold) and the twin integrated to. A command that arrives
+is held from the next step the node integrates, as hardware holds it; a newer one that
 arrives before that step supersedes it (counted as coalesced).
+
+rclpy's executor costs more per timer callback than a step of the nominal array at a
+small time_step (docs/BENCHMARKS.md), so one step per callback cannot keep real time
+there. As Gazebo runs several physics steps per update, a callback integrates a batch
+of steps (:class:`Pace`): the steps the ROS clock (times ``real_time_factor``) says
+are due, or with ``real_time_factor`` 0 (as fast as it can) a batch sized so the
+callback takes about CALLBACK_BUDGET. The command is held throughout a batch, so the
+batch is one ``Twin.advance`` over its steps: a chain of advance calls takes the
+integrator steps one call over the same time takes (the integrator's steps are its
+own), so a batch gives the trajectory stepping one by one gives, at a fraction of the
+calls. A command that arrives during a callback acts from the first step of the next
+one: at most one callback period after it arrived (the timer's period,
+``max(time_step / real_time_factor, STEP_PERIOD_FLOOR)``, with a factor asked; a
+callback's length, about CALLBACK_BUDGET, with factor 0).
 """
 
 from __future__ import annotations
@@ -17,29 +32,54 @@ from typing import Any
 from ..model.errors import SceneError
 
 # The step timer's period [s] in ROS time: at most one step an hour (past that the
-# period is not a twin in time), and anything under a microsecond is "as fast as
-# possible" (a 0 ns timer, ready at every turn of the executor).
+# period is not a twin in time). With a factor asked the timer runs every
+# time_step / real_time_factor, but never faster than STEP_PERIOD_FLOOR: a faster timer
+# is ready again before the executor has turned (it costs more per callback than a
+# small step), so it would only eat the core the batch needs. 1 ms is the fastest
+# heartbeat (publish_rate <= 1 kHz) and the command rate the node is built for, so a
+# command waits at most that long for its first step.
 MAX_STEP_PERIOD = 3600.0
-MIN_STEP_PERIOD = 1e-6
+STEP_PERIOD_FLOOR = 1e-3
+# A callback integrates at most about this much wall time [s] (the batch is sized from
+# the measured cost per step): as long as STEP_PERIOD_FLOOR, so the heartbeat, the
+# commands and the services are served between two batches about once a millisecond,
+# and several times rclpy's cost per callback, so the executor's share is small.
+CALLBACK_BUDGET = 1e-3
+# A batch spans at most MAX_BATCH_SPAN of simulated time [s], whatever the budget
+# allows: the integrator's cost goes with the simulated time a call spans, not with the
+# time_steps in it, and 20 ms is about what one advance costs in CALLBACK_BUDGET while
+# the nominal array rings (in-process, with batches: ~20x real time on the 2-core
+# machine of docs/BENCHMARKS.md). So a batch sized at rest (where a step costs next to
+# nothing) cannot overrun the budget by much when a step command sets the array
+# ringing, and the sizing needs no reset at a new command (which, with commands
+# streamed at 1 kHz, would keep every batch at one step). It is also the simulated time
+# a command waits at most at real_time_factor 0. A time_step past it: one step a callback.
+MAX_BATCH_SPAN = 0.02
+# The sizing grows a batch at most BATCH_GROWTH-fold per callback (one batch that came
+# cheap, e.g. inside the integrator's last step, does not size the next by itself), and
+# starts again from one step after a failed batch, so the steps after it leave the twin
+# at its last good step, as stepping one by one would.
+BATCH_GROWTH = 4.0
+# Steps due past this much simulated time [s] (a late callback catches the rest up over
+# the next ones) are dropped: after a long stall the node goes on from where it is, and
+# the drop shows as a lower achieved factor.
+MAX_DEBT = 0.1
 # The achieved real-time factor is measured over this much ROS time of steps, and is
 # "behind" below this fraction of the factor asked for.
 RATE_WINDOW = 1.0            # [s]
 BEHIND = 0.9
-# At most this many time_steps are integrated in one timer callback to catch up after
-# the executor was late (one advance() over them: the command is held throughout, as it
-# would be step by step); a larger debt is dropped and shows as a lower achieved factor.
-MAX_CATCH_UP = 100
 
 
 def step_period(time_step: float, real_time_factor: float) -> float:
-    """The step timer's period [s] in ROS time; SceneError when it is past MAX_STEP_PERIOD."""
+    """The step timer's period [s] in ROS time (0 with factor 0: ready at every turn of the
+    executor); SceneError when it is past MAX_STEP_PERIOD."""
     if real_time_factor == 0:
         return 0.0
     period = time_step / real_time_factor
     if not period <= MAX_STEP_PERIOD:
         raise SceneError(f'time_step / real_time_factor = {period:.6g} s: the node would step '
                          f'less often than every {MAX_STEP_PERIOD:g} s')
-    return 0.0 if period < MIN_STEP_PERIOD else period
+    return max(period, STEP_PERIOD_FLOOR)
 
 
 @dataclass
@@ -58,29 +98,45 @@ class Hold:
 
 
 class Pace:
-    """How many time_steps a step callback owes, to keep ``real_time_factor`` in ROS time.
-
-    rclpy's executor costs about as much as a step per timer callback on a loaded
-    machine, so a callback that comes late integrates the steps it owes in one go.
-    """
+    """How many time_steps a step callback integrates (the batch), to keep
+    ``real_time_factor`` in ROS time while a callback stays within CALLBACK_BUDGET."""
 
     def __init__(self) -> None:
         self._anchor: tuple[int, float] | None = None
+        self._capacity = 1.0      # the steps a callback can do in CALLBACK_BUDGET
 
     def start(self, ros_ns: int, sim_t: float) -> None:
+        """Keep pace from simulated time ``sim_t`` [s] at ROS time ``ros_ns`` [ns] on."""
         self._anchor = (ros_ns, sim_t)
+        self.restart()
+
+    def restart(self) -> None:
+        """Size the next batch from one step again (after a failed batch)."""
+        self._capacity = 1.0
 
     def steps(self, ros_ns: int, sim_t: float, time_step: float, real_time_factor: float) -> int:
-        """The steps due now (0 when the callback came early); 1 with factor 0."""
+        """The batch now: the steps due by the ROS clock (0 when the callback came early),
+        at most what the budget allows and MAX_BATCH_SPAN (the rest are due at the next
+        callback); with factor 0 what the budget allows."""
+        cap = max(1, int(MAX_BATCH_SPAN / time_step * (1 + 1e-9)))
+        can = max(1, min(int(self._capacity), cap))
         if real_time_factor == 0 or self._anchor is None:
-            return 1
+            return can
         n0, t0 = self._anchor
         due = t0 + (ros_ns - n0) * 1e-9 * real_time_factor
         k = int((due - sim_t) / time_step + 0.5)
-        if k > MAX_CATCH_UP:        # too far behind: drop the rest of the debt
-            self._anchor = (ros_ns, sim_t + MAX_CATCH_UP * time_step)
-            k = MAX_CATCH_UP
-        return max(k, 0)
+        most = max(1, int(MAX_DEBT / time_step + 0.5))
+        if k > most:        # too far behind: drop the rest of the debt
+            self._anchor = (ros_ns, sim_t + most * time_step)
+            k = most
+        return min(max(k, 0), can)
+
+    def spent(self, steps: int, wall: float) -> None:
+        """A batch of ``steps`` took ``wall`` [s]: size the next one to CALLBACK_BUDGET."""
+        if steps <= 0:
+            return
+        per_step = max(wall, 1e-9) / steps      # (a clock that did not tick: 1 ns)
+        self._capacity = min(CALLBACK_BUDGET / per_step, BATCH_GROWTH * steps)
 
 
 class RateMeter:

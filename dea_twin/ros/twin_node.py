@@ -12,8 +12,9 @@ gives each taxel as a prismatic joint: position = stroke [m], velocity = stroke 
 (``topic_based_ros2_control``, URDF from ``dea-twin urdf``) drives it. ``~/reset``
 (std_srvs/Trigger) returns to the reference state (c). With ``dynamics`` not
 'static' the node is a twin in time (:mod:`dea_twin.ros.timing`): a timer advances it
-by ``time_step``, commands are held from the next step, and states are stamped with
-the simulated time. In a static twin the callback solves
+in batches of ``time_step`` steps (one ``Twin.advance`` per callback), commands are
+held from the next batch's first step, and states are stamped with the simulated time;
+the heartbeat publishes the newest. In a static twin the callback solves
 in the executor's thread, newest wins: it first takes every command that queued up
 on the same topic while the last one was solved (each is validated and counted),
 solves only the newest valid one and publishes. So received = solved + coalesced +
@@ -27,6 +28,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -225,7 +227,8 @@ class TwinNode(Node):
         return self._twin.scene.dynamics != 'static'
 
     def _configure_stepping(self) -> None:
-        """(Re)make the step timer for the scene: time_step / real_time_factor in ROS time."""
+        """(Re)make the step timer for the scene: every time_step / real_time_factor in ROS
+        time, at most every STEP_PERIOD_FLOOR (timing.step_period), each call a batch."""
         if self._stepper is not None:
             self._stepper.cancel()
             self.destroy_timer(self._stepper)
@@ -248,8 +251,9 @@ class TwinNode(Node):
                                           self._on_step)
 
     def _on_step(self) -> None:
-        """Advance the twin by the time_steps due (one, unless the executor was late)
-        with the held command (zero-order hold)."""
+        """Advance the twin by a batch of time_steps (:class:`~dea_twin.ros.timing.Pace`:
+        the steps due, at most what a callback's budget allows) with the held command
+        (zero-order hold: a command taken since the last batch acts from its first step)."""
         with self._lock:
             twin, hold = self._twin, self._hold
             scene = twin.scene
@@ -258,25 +262,12 @@ class TwinNode(Node):
                                      scene.time_step, scene.real_time_factor)
             if steps == 0:
                 return
-            cmd = hold.command
-            if cmd is None:
-                command = {'activation': np.zeros(twin.scene.n)}
-            elif cmd.voltage is not None:
-                command = {'voltage': cmd.voltage}
-            else:
-                command = {'activation': cmd.activation}
             if hold.pending:
                 self._counters.solved += 1
                 hold.pending, hold.since, hold.failed = False, t_before, False
-            try:
-                state = twin.advance(steps * scene.time_step, **command)
-            except DeaTwinError as e:     # e.g. an instantaneous pull-in, a massless inertial scene
-                state = None
-                why = f'step failed: {e}; the previous state stands'
-                self._set_health('ERROR', why, error=why)
-                self.get_logger().error(why, throttle_duration_sec=1.0)
-                kind = 'failed'
+            state = self._integrate(steps)
             self._meter.add(self.get_clock().now().nanoseconds, twin.state.t)
+            kind = 'failed'
             if state is not None:
                 before = (self._level, self._summary)
                 kind = self._assess(state, state.message, validity=False)
@@ -299,6 +290,33 @@ class TwinNode(Node):
                 self._pub_clock.publish(self._clock_msg(clock=self._stamp(twin.state.t)))
             if news:
                 self._publish_diagnostics(self._last_solve)
+
+    def _held(self) -> dict[str, np.ndarray]:
+        """The held command as Twin.advance takes it (every taxel at 0 when none)."""
+        cmd = self._hold.command
+        if cmd is None:
+            return {'activation': np.zeros(self._twin.scene.n)}
+        if cmd.voltage is not None:
+            return {'voltage': cmd.voltage}
+        return {'activation': cmd.activation}
+
+    def _integrate(self, steps: int) -> State | None:
+        """One Twin.advance over ``steps`` time_steps, timed to size the next batch: the
+        state, or None (the health set to ERROR) when the step raised."""
+        twin = self._twin
+        start = time.perf_counter()
+        try:
+            state = twin.advance(steps * twin.scene.time_step, **self._held())
+        except DeaTwinError as e:     # e.g. an instantaneous pull-in, a massless inertial scene
+            self._pace.restart()      # one step at a time up to the failing one
+            why = f'step failed: {e}; the previous state stands'
+            self._set_health('ERROR', why, error=why)
+            self.get_logger().error(why, throttle_duration_sec=1.0)
+            return None
+        self._pace.spent(steps, time.perf_counter() - start)
+        if not state.ok:
+            self._pace.restart()
+        return state
 
     def _stamp(self, t: float):
         """The ROS time of simulated time t [s] (a builtin_interfaces/Time)."""

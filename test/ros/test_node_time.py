@@ -1,5 +1,7 @@
-"""The node in time (issue 9 item 5): a step command to the running twin rings as
-Twin.simulate says; states stamped with simulated time, /clock, never behind silently."""
+"""The node in time (issue 9 items 5 and 6): a step command to the running twin rings as
+Twin.simulate says, one step per timer callback and in batches of steps (as fast as it
+can, or due by the clock); states stamped with simulated time, monotone, /clock,
+never behind silently."""
 
 from __future__ import annotations
 
@@ -23,28 +25,49 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 DYNAMIC = ROOT / 'config' / 'three_taxel_dynamic.yaml'
 COMMAND = [4000.0, 0.0, 2500.0]
 WATCH = 0.2                      # [s] of simulated time after the command
-# Half real time: a stall of this shared machine then leaves heartbeats in the window.
-FACTOR = 0.5
+# (time_step [s], real_time_factor, publish_rate [Hz]). Half real time at 1 ms: one step
+# per callback (the timer's period is 2 ms), and a stall of this shared machine then
+# leaves heartbeats in the window. At 0.1 ms as fast as it can: batches sized by their
+# cost, faster than real time (one step per callback is slower than real time there),
+# so the 0.2 s of ringing pass in tens of ms of wall time: the fastest heartbeat, to
+# see it. At 0.1 ms at half real time: batches of the steps due by the clock.
+PACES = [(1e-3, 0.5, 250.0), (1e-4, 0.0, 1000.0), (1e-4, 0.5, 250.0)]
 
 
 def stamp_s(msg) -> float:
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
-@pytest.fixture
-def dynamic_scene(tmp_path):
+@pytest.fixture(params=PACES, ids=lambda p: f'dt{p[0]:g}-rtf{p[1]:g}')
+def dynamic_scene(tmp_path, request):
     if not DYNAMIC.exists() or not hasattr(dea_twin.Twin, 'advance'):
         pytest.skip('no time response in the model (Twin.advance, config/three_taxel_dynamic.yaml)')
+    time_step, factor, rate = request.param
     params = yaml.safe_load(DYNAMIC.read_text())['dea_twin']['ros__parameters']
-    params.update(publish_rate=250.0, publish_clock=True, real_time_factor=FACTOR)
+    assert params['time_step'] == 1e-3          # the scene's own, not a default
+    params.update(time_step=time_step, publish_rate=rate, publish_clock=True,
+                  real_time_factor=factor)
     path = tmp_path / 'dynamic.yaml'
     path.write_text(yaml.safe_dump({'dea_twin': {'ros__parameters': params}}))
-    return path
+    return path, factor
+
+
+def clock_slope(probe, clock, seconds: float) -> float:
+    """Simulated seconds per wall second: the newest /clock over ``seconds`` of spinning."""
+    import time
+    s0, w0 = clock_s(clock[-1]), time.monotonic()
+    probe.spin_for(seconds)
+    return (clock_s(clock[-1]) - s0) / (time.monotonic() - w0)
+
+
+def clock_s(msg) -> float:
+    return msg.clock.sec + msg.clock.nanosec * 1e-9
 
 
 def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
+    dynamic_scene, factor = dynamic_scene
     proc = procs.start('twin', ['-m', 'dea_twin.cli', 'run', str(dynamic_scene)])
     voltage = probe.pub(Float64MultiArray, '/dea_twin/voltage', COMMAND_QOS)
     joints = probe.sub(JointState, '/dea_twin/joint_states', STATE_QOS)
@@ -57,6 +80,12 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     assert values()['dynamics'] == 'inertial'
     at_rest = joints[-1]
     assert max(abs(x) for x in at_rest.position) < 1e-12     # the reference, held at rest
+    slope = clock_slope(probe, clock, 0.5)
+    if factor == 0:
+        # as fast as it can: faster than real time at 0.1 ms only in batches of steps
+        assert slope > 1.0 and float(values()['real_time_factor']) > 1.0, slope
+    else:
+        assert 0.3 * factor < slope < 1.1 * factor, slope
 
     voltage.publish(Float64MultiArray(data=COMMAND))
     probe.wait_for(lambda: values()['command_time'] != '', timeout=10, what='the command held')
@@ -82,11 +111,14 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     assert_allclose(np.array([m.effort for m in after]), traj.voltage, rtol=0, atol=1.0)
     # it rings: the strokes are not monotonic on their way to the new equilibrium
     assert np.any(np.diff(np.sign(np.diff(got[:, 0]))) != 0)
-    # /clock is the simulated time the states are stamped with
+    # /clock is the simulated time the states are stamped with: it only runs forward,
+    # and no state is stamped past it
+    latest = max(stamp_s(m) for m in joints)
     probe.spin_for(0.1)
-    clock_s = np.array([c.clock.sec + c.clock.nanosec * 1e-9 for c in clock])
-    assert np.all(np.diff(clock_s) > 0) and clock_s[-1] > t_c + WATCH
-    assert float(values()['real_time_factor']) > 0.3 * FACTOR
+    clocks = np.array([clock_s(c) for c in clock])
+    assert np.all(np.diff(clocks) > 0) and clocks[-1] > t_c + WATCH
+    assert latest <= clocks[-1]
+    assert float(values()['real_time_factor']) > (1.0 if factor == 0 else 0.3 * factor)
 
     # a refused command: counted, and WARN while the steps go on with the held command
     voltage.publish(Float64MultiArray(data=[6000.0, 0.0, 0.0]))
@@ -106,6 +138,8 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     probe.wait_for(lambda: len(joints) > n + 2, timeout=5)
     assert max(abs(x) for x in joints[-1].position) < 1e-9
     assert stamp_s(joints[-1]) >= t_before
+    # the states' stamps never run back: not across batches, the refusal or the reset
+    assert np.all(np.diff([stamp_s(m) for m in joints]) >= 0)
 
     # never behind silently: a factor the machine cannot keep is a WARN naming it
     setp = probe.node.create_client(SetParameters, '/dea_twin/set_parameters')
