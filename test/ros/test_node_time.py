@@ -25,13 +25,16 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 DYNAMIC = ROOT / 'config' / 'three_taxel_dynamic.yaml'
 COMMAND = [4000.0, 0.0, 2500.0]
 WATCH = 0.2                      # [s] of simulated time after the command
-# (time_step [s], real_time_factor, publish_rate [Hz]). Half real time at 1 ms: one step
-# per callback (the timer's period is 2 ms), and a stall of this shared machine then
-# leaves heartbeats in the window. At 0.1 ms as fast as it can: batches sized by their
-# cost, faster than real time (one step per callback is slower than real time there),
-# so the 0.2 s of ringing pass in tens of ms of wall time: the fastest heartbeat, to
-# see it. At 0.1 ms at half real time: batches of the steps due by the clock.
-PACES = [(1e-3, 0.5, 250.0), (1e-4, 0.0, 1000.0), (1e-4, 0.5, 250.0)]
+# (time_step [s], real_time_factor, publish_rate [Hz], watch [s] of simulated time).
+# Half real time at 1 ms: one step per callback (the timer's period is 2 ms), and a
+# stall of this shared machine then leaves heartbeats in the window. At 0.1 ms as fast
+# as it can: batches sized by their cost, faster than real time (one step per callback
+# is slower than real time there), so the ringing passes in a few ms of wall time: the
+# fastest heartbeat, and 0.5 s of it (a batch spans at most timing.MAX_BATCH_SPAN, so
+# there are at least 25 batches, a state each when a heartbeat falls between two). At
+# 0.1 ms at half real time: batches of the steps due by the clock.
+PACES = [(1e-3, 0.5, 250.0, WATCH), (1e-4, 0.0, 1000.0, 2.5 * WATCH),
+         (1e-4, 0.5, 250.0, WATCH)]
 
 
 def stamp_s(msg) -> float:
@@ -42,14 +45,14 @@ def stamp_s(msg) -> float:
 def dynamic_scene(tmp_path, request):
     if not DYNAMIC.exists() or not hasattr(dea_twin.Twin, 'advance'):
         pytest.skip('no time response in the model (Twin.advance, config/three_taxel_dynamic.yaml)')
-    time_step, factor, rate = request.param
+    time_step, factor, rate, watch = request.param
     params = yaml.safe_load(DYNAMIC.read_text())['dea_twin']['ros__parameters']
     assert params['time_step'] == 1e-3          # the scene's own, not a default
     params.update(time_step=time_step, publish_rate=rate, publish_clock=True,
                   real_time_factor=factor)
     path = tmp_path / 'dynamic.yaml'
     path.write_text(yaml.safe_dump({'dea_twin': {'ros__parameters': params}}))
-    return path, factor
+    return path, factor, watch
 
 
 def clock_slope(probe, clock, seconds: float) -> float:
@@ -67,7 +70,7 @@ def clock_s(msg) -> float:
 def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
-    dynamic_scene, factor = dynamic_scene
+    dynamic_scene, factor, watch = dynamic_scene
     proc = procs.start('twin', ['-m', 'dea_twin.cli', 'run', str(dynamic_scene)])
     voltage = probe.pub(Float64MultiArray, '/dea_twin/voltage', COMMAND_QOS)
     joints = probe.sub(JointState, '/dea_twin/joint_states', STATE_QOS)
@@ -90,11 +93,11 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     voltage.publish(Float64MultiArray(data=COMMAND))
     probe.wait_for(lambda: values()['command_time'] != '', timeout=10, what='the command held')
     t_c = float(values()['command_time'])
-    probe.wait_for(lambda: stamp_s(joints[-1]) > t_c + WATCH, timeout=15,
-                   what=f'{WATCH} s of simulated time')
+    probe.wait_for(lambda: stamp_s(joints[-1]) > t_c + watch, timeout=15,
+                   what=f'{watch} s of simulated time')
 
     # the heartbeat repeats a state when no step came between two beats: one per stamp
-    after = list({stamp_s(m): m for m in joints if t_c + 1e-4 < stamp_s(m) <= t_c + WATCH}
+    after = list({stamp_s(m): m for m in joints if t_c + 1e-4 < stamp_s(m) <= t_c + watch}
                  .values())
     assert len(after) >= 5
     t_rel = np.array([stamp_s(m) - t_c for m in after])
@@ -116,7 +119,7 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     latest = max(stamp_s(m) for m in joints)
     probe.spin_for(0.1)
     clocks = np.array([clock_s(c) for c in clock])
-    assert np.all(np.diff(clocks) > 0) and clocks[-1] > t_c + WATCH
+    assert np.all(np.diff(clocks) > 0) and clocks[-1] > t_c + watch
     assert latest <= clocks[-1]
     assert float(values()['real_time_factor']) > (1.0 if factor == 0 else 0.3 * factor)
 
