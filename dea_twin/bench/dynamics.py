@@ -305,27 +305,36 @@ def advance_rate(time_steps=(1e-3, 1e-4), seconds: float = 1.0) -> list[dict]:
     return records
 
 
+NODE_PHASES = {'ringing': 0.002, 'settled': 0.0}   # step_rate's --toggle [s] per phase
+
+
 def node_rates(time_steps=(1e-3, 1e-4), seconds: float = 6.0) -> list[dict]:
     """The running node's achieved real-time factor at each time_step (real_time_factor 0:
     as fast as it can), from its /diagnostics: :mod:`dea_twin.ros.step_rate` in a child
-    process on loopback DDS, a ROS_DOMAIN_ID in 100..140. A failed run gives a record
-    with 'error'."""
+    process on loopback DDS, a ROS_DOMAIN_ID in 100..140; per phase of NODE_PHASES
+    ('ringing': the step command to taxel 2 and back every 2 ms, so the array never
+    settles; 'settled': no command). A failed run gives a record with 'error'."""
     import subprocess
     import sys
     from ..ros.env import own_domain
     out = []
-    for k, dt in enumerate(time_steps):
-        domain = 100 + (own_domain(first=0, count=41) + k) % 41
-        try:
-            p = subprocess.run([sys.executable, '-m', 'dea_twin.ros.step_rate', '--time-step',
-                                repr(dt), '--seconds', repr(seconds), '--json', '--domain',
-                                str(domain)], capture_output=True, text=True,
-                               timeout=seconds + 120)
-            rec = (json.loads(p.stdout.strip().splitlines()[-1]) if p.returncode == 0
-                   else {'time_step_s': dt, 'error': p.stderr[-300:]})
-        except (subprocess.TimeoutExpired, ValueError, IndexError) as e:
-            rec = {'time_step_s': dt, 'error': str(e)[:300]}
-        out.append(rec)
+    k = 0
+    for dt in time_steps:
+        for phase, toggle in NODE_PHASES.items():
+            domain = 100 + (own_domain(first=0, count=41) + k) % 41
+            k += 1
+            try:
+                p = subprocess.run([sys.executable, '-m', 'dea_twin.ros.step_rate',
+                                    '--time-step', repr(dt), '--seconds', repr(seconds),
+                                    '--toggle', repr(toggle), '--json', '--domain',
+                                    str(domain)], capture_output=True, text=True,
+                                   timeout=seconds + 120)
+                rec = (json.loads(p.stdout.strip().splitlines()[-1]) if p.returncode == 0
+                       else {'time_step_s': dt, 'error': p.stderr[-300:]})
+            except (subprocess.TimeoutExpired, ValueError, IndexError) as e:
+                rec = {'time_step_s': dt, 'error': str(e)[:300]}
+            rec['phase'] = phase
+            out.append(rec)
     return out
 
 
@@ -455,16 +464,18 @@ def targets(rec: dict, default_rtol: float) -> list[dict]:
                     'met': bool(rows[0]['ok'] and rows[0]['real_time_factor'] >= 1)})
     for dt in sorted({r['time_step_s'] for r in rec['advance']}, reverse=True):
         rows = [r for r in rec['advance'] if r['time_step_s'] == dt]
-        node = [r for r in rec.get('node', []) if r['time_step_s'] == dt]
+        node = [r for r in rec.get('node', []) if r['time_step_s'] == dt
+                and r.get('reported_factor') is not None]
         inproc = ', '.join(f"{r['phase']} {r['achieved_factor']:.2f}x "
                            f"({r['per_step_us']:.0f} us/step)" for r in rows)
-        if node and node[0].get('reported_factor') is not None:
-            f = node[0]['reported_factor']
+        if node:
+            worst = min(node, key=lambda r: r['reported_factor'])
             out.append({'target': f'the node keeps real time at time_step {dt * 1e3:g} ms '
                                   '(achieved factor at real_time_factor 0, its /diagnostics)',
-                        'measured': f'{f:.2f}x ({f / dt:.0f} steps/s); advance() alone, '
-                                    f'in-process: {inproc}',
-                        'met': bool(f >= 1)})
+                        'measured': ', '.join(f"{r.get('phase', '')} {r['reported_factor']:.2f}x"
+                                              for r in node)
+                                    + f'; advance() alone, in-process: {inproc}',
+                        'met': bool(worst['reported_factor'] >= 1)})
         else:
             worst = min(rows, key=lambda r: r['achieved_factor'])
             out.append({'target': f'the node keeps real time at time_step {dt * 1e3:g} ms '
@@ -529,17 +540,22 @@ def markdown(rec: dict, default_rtol: float) -> str:
                  f"{r['achieved_factor']:.3g} |")
     if rec.get('node'):
         s.append('\nThe running node (`dea-twin run config/three_taxel_dynamic.yaml --ros-args -p '
-                 'time_step:=DT -p real_time_factor:=0`, loopback DDS, at rest; '
-                 '`python -m dea_twin.ros.step_rate`): the achieved factor it reports in '
+                 'time_step:=DT -p real_time_factor:=0`, loopback DDS; '
+                 '`python -m dea_twin.ros.step_rate`, ringing: `--toggle 0.002`, the step '
+                 'command and back every 2 ms; settled: no command, so a batch is capped at '
+                 '20 ms of simulated time, docs/ROS.md): the achieved factor it reports in '
                  '/diagnostics, and the slope of its sim_time over the messages\' arrival:\n')
-        s.append('| time_step [ms] | achieved factor (reported) | steps/s | sim_time slope |')
-        s.append('|---:|---:|---:|---:|')
+        s.append('| time_step [ms] | phase | achieved factor (reported) | steps/s '
+                 '| sim_time slope |')
+        s.append('|---:|---|---:|---:|---:|')
         for r in rec['node']:
+            ph = r.get('phase', '')
             if r.get('reported_factor') is None:
-                s.append(f"| {r['time_step_s'] * 1e3:g} | n/a ({r.get('error', '')[:80]}) | | |")
+                s.append(f"| {r['time_step_s'] * 1e3:g} | {ph} | n/a "
+                         f"({r.get('error', '')[:80]}) | | |")
                 continue
             sl = r.get('slope_factor')
-            s.append(f"| {r['time_step_s'] * 1e3:g} | {r['reported_factor']:.3g} | "
+            s.append(f"| {r['time_step_s'] * 1e3:g} | {ph} | {r['reported_factor']:.3g} | "
                      f"{r['steps_per_s']:.0f} | {'n/a' if sl is None else f'{sl:.3g}'} |")
     s.append('\n| target | measured | met |')
     s.append('|---|---|---|')

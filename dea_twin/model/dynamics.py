@@ -38,7 +38,7 @@ import numpy as np
 
 from .energy import SceneTerms, band_to_dense
 from .errors import SceneError
-from .geometry import BLOCK, Q_GY, Q_TH
+from .geometry import BLOCK, Q_GX, Q_GY, Q_TH
 from .kernels import SPRING_HEADS, SPRING_TAILS, local, separation
 from .sensing import EPS0, annulus_area
 from .solver import Scaling
@@ -52,6 +52,13 @@ except ImportError:  # pragma: no cover
 LEVELS = ('static', 'quasi_static', 'inertial', 'auto')
 INERTIAL, QUASI_STATIC = 0, 1
 N_BRANCHES = 4   # S_i1, DE_i1, DE_i2, S_i2 (the bias spring has no branch)
+# The membrane points' weight in the error control (measured, bench and test_dynamics'
+# test_rtol_bounds_the_global_stroke_error): at 1, the steps also follow the light
+# membranes' kHz modes, which the strokes barely show (at N = 100 more Newton iterations
+# for no smaller stroke error); at 0 (the spacers alone), the error the L-stable step
+# makes on those modes reaches the strokes and the stroke error stops falling with rtol
+# near 1e-5. Between, the stroke error stays about rtol down to 1e-7.
+MEMBRANE_WEIGHT = 0.3
 
 PACKED_FIELDS = ('k0', 'l0', 'r', 'H', 'kF', 'HF', 'gg', 'clamp', 'has_frame', 'has_gravity',
                  'mass', 'damping', 'alpha', 'gk', 'tau', 'R', 'V_full', 'drop', 'capk',
@@ -170,10 +177,13 @@ class DynamicSystem:
 
     @cached_property
     def error_weights(self) -> np.ndarray:
-        """(n,) [1, m/rad]: the length each coordinate's error is measured in, for the
-        step's error control: 1 for the points (m), r_i for theta_i (the displacement of
-        the spacer's rim)."""
-        w = np.ones(self.n)
+        """(n,) [1, m/rad]: the weight of each coordinate's local error in the step's
+        error control (an error of 1 unit counts as weight x 1 m): the spacers' G_ix, G_iy
+        1 and theta_i r_i (the displacement of the rim), where the slow motion the
+        strokes show lives; the membrane's points B, E, F MEMBRANE_WEIGHT."""
+        w = np.full(self.n, MEMBRANE_WEIGHT)
+        w[Q_GX::BLOCK] = 1.0
+        w[Q_GY::BLOCK] = 1.0
         w[Q_TH::BLOCK] = self.scene.spacer_radius
         return w
 
