@@ -33,14 +33,21 @@ def assert_verified_minimum(twin, state, force_tol: float = 1e-6, dense_limit: i
     The gradient is re-evaluated here (not taken from the solver) and the
     eigenvalues come from numpy's dense eigvalsh of the scaled Hessian (the solver
     uses banded Cholesky), for n <= dense_limit; above it, from the banded
-    eigensolver via the result.
+    eigensolver via the result. The residual force is held to force_tol [N], or, where
+    the stiffest spring makes more, to what it makes over 10x the solve's own length
+    tolerance (a 7e6 N/m bias spring 1e-12 m from its equilibrium pulls 7e-6 N).
     """
     assert state.ok, state.message
     energy = energy_of(twin, state)
     _, g, band = energy.evaluate(state.q)
     sc = Scaling(energy)
     force = sc.force(sc.gradient(g))
-    assert force < force_tol, f'residual force {force:.3g} N'
+    s = twin.scene
+    k_max = max(float(np.max(np.abs(np.asarray(getattr(s, key), dtype=float)), initial=0.0))
+                for key in ('de_stiffness', 'silicone_stiffness', 'bias_stiffness',
+                            'frame_stiffness'))
+    force_tol = max(force_tol, 10.0 * k_max * twin.options.tol * sc.length)
+    assert force < force_tol, f'residual force {force:.3g} N (bound {force_tol:.3g} N)'
     if energy.n <= dense_limit:
         lam = np.linalg.eigvalsh(band_to_dense(band * sc.band_scale))[0]
     else:

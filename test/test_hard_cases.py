@@ -156,6 +156,13 @@ scenes = st.fixed_dictionaries({
                  'frame_stiffness': 1e8, 'bias_free_length': 0.012, 'spacer_radius': 0.005,
                  'de_length': 0.004, 'gravity': 9.81, 'membrane_model': 'tension_only'},
          command=[1.0] * 5)
+# Found by hypothesis: a stiff bias spring (7.2e6 N/m) whose verified reference, 1e-12 m
+# from the equilibrium by the solve's tolerance, leaves a residual force of 6.7e-6 N (the
+# certificate's force bound scales with the stiffest spring: test/helpers.py)
+@example(params={'taxels': 1, 'prestretch': 0.01171875, 'bias_stiffness': 7163361.0,
+                 'frame_stiffness': 0.0, 'bias_free_length': 0.01953125,
+                 'spacer_radius': 0.00390625, 'de_length': 0.01, 'gravity': 0.0,
+                 'membrane_model': 'linear'}, command=[0.0] * 5)
 # Found by hypothesis: a compressed single taxel (d = -r, l_DE0 = 2 r) whose reference has
 # a neutral mode (smallest scaled eigenvalue -5e-16, then -1.2e-13 with a stiffer bias):
 # singular to float64, so it must not pass as a minimum (PIVOT_FLOOR).
