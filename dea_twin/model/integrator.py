@@ -11,18 +11,24 @@ The stepper side of the PyElastica split (the physics is in
 
 **The schemes** (:data:`TABLEAUS`): ESDIRK tableaus, an explicit first stage and one
 diagonal value gamma, stiffly accurate (the last stage is the step). The default
-``esdirk4`` is the implicit part of Kennedy & Carpenter's ARK4(3)6L[2]SA (order 4,
-embedded 3, L-stable, gamma = 1/4); ``trbdf2`` is TR-BDF2 (Bank et al. 1985; Hosea &
-Shampine 1996, as MATLAB's ode23tb; order 2 with its third-order companion);
-``esdirk3`` and ``esdirk5`` are ARK3(2)4L[2]SA and ARK5(4)8L[2]SA; ``trapezoidal`` the
-trapezoidal rule (fixed steps only). All implicit stages have the same coefficient
+``esdirk5`` is the implicit part of Kennedy & Carpenter's ARK5(4)8L[2]SA (order 5,
+embedded 4, L-stable, gamma = 41/200, seven implicit stages; measured: for a given
+stroke error fewer Newton iterations than the others, docs/DYNAMICS.md); ``esdirk4``
+and ``esdirk3`` are ARK4(3)6L[2]SA and ARK3(2)4L[2]SA; ``trbdf2`` is TR-BDF2 (Bank et
+al. 1985; Hosea & Shampine 1996, as MATLAB's ode23tb; order 2 with its third-order
+companion); ``trapezoidal`` the trapezoidal rule (fixed steps only). All implicit stages have the same coefficient
 c = gamma h, so one kind of tangent, and one factor, serves every stage. L-stable: a
 stiff mode left unresolved by the step is damped, never amplified (the membranes'
 1-8.5 kHz modes and k_B up to 1e8 N/m need no step of their own); stiffly accurate
 (the quasi-static level is an index-1 DAE). The local error is the embedded estimate,
-filtered by the stage tangent (Shampine's filter for stiff problems), measured on the
-strokes G_iy and the charges: the step is accepted when that error is below ``rtol``
-times the stroke scale (and the charge scale) of the call.
+filtered by the stage tangent (Shampine's filter for stiff problems), measured in the
+max norm on q weighted by :attr:`DynamicSystem.error_weights` (the spacers' G and
+r theta at 1, the membrane's points at ``MEMBRANE_WEIGHT``), on the branch elongations
+and on the charges: the step is accepted when that error is below ``rtol`` times the
+stroke scale (and the charge scale) of the call. On the strokes alone (the first
+version) the errors of theta and G_x, never checked, came back into the strokes: the
+global error of a ringing response was some 50 rtol; now it is about rtol
+(docs/DYNAMICS.md).
 
 **One implicit stage.** With psi the known part of a stage (y = psi + c y'), the branch
 elongations and the charges are *explicit* in q (e = (psi_e + b (l - l0)) / (1 + b),
@@ -183,13 +189,14 @@ OK, PULL_IN, STEP_FAILED, BRANCH_LOST, MAX_STEPS = 0, 1, 2, 3, 4
 class IntegratorOptions:
     """What one integration is asked to do.
 
-    rtol: relative error target of the strokes (and charges), per step.
+    rtol: relative error target of the strokes (and charges): the local error of a step
+    on every coordinate that carries the motion (see the module docstring).
     stroke_scale: [m] the stroke size that rtol is relative to (the caller's response
     scale; see :func:`dea_twin.model.response.simulate`). first_step, max_step [s]: the
     first step (0: the system's last step, else 10 us) and the largest step (0: none).
     fixed_step: take steps of exactly first_step, no error control (for convergence
-    studies). scheme: a name in :data:`TABLEAUS` ('esdirk4', the default; 'trbdf2',
-    'esdirk3', 'esdirk5'; 'trapezoidal' with fixed_step only). newton_tol: of the stage
+    studies). scheme: a name in :data:`TABLEAUS` ('esdirk5', the default; 'esdirk4',
+    'esdirk3', 'trbdf2'; 'trapezoidal' with fixed_step only). newton_tol: of the stage
     solves, in units of L_ref (0: NEWTON_SHARE * rtol * stroke scale / L_ref, floored
     at NEWTON_FLOOR). max_steps: per call.
     """
@@ -440,7 +447,7 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
     0 converged, 1 not converged, 2 tangent not positive definite, 3 not finite.
 
     Simplified Newton: the factor of the stage tangent in (bT, dinv) is reused while
-    factor[0] says it is valid for this c (both stages of a step have the same c) and
+    factor[0] says it is valid for this c (every implicit stage of a step has the same c) and
     the iteration contracts by at least 2 per step; otherwise the tangent is evaluated
     and factorised again at the current iterate (factor[0] set)."""
     k0, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity = P[:10]
@@ -1041,7 +1048,7 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                                if level == 0 else energy[1] + th * dW)
             k_out += 1
         if overshoot and k_out == T:
-            # the last step's ends: (q, q', q'', e, e', Q, Q') at t and at t_new
+            # the last step's ends: (q, q', q'', e, e', e'', Q, Q', Q'') at t and at t_new
             _pack_end(seg[0], q, v, Fv[0], e, Fe[0], Se[0], Q, FQ[0], SQ[0])
             _pack_end(seg[1], Yq[sl], Yv[sl], Fv[sl], Ye[sl], Fe[sl], Se[1], YQ[sl], FQ[sl],
                       SQ[1])
