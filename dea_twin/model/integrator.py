@@ -16,8 +16,9 @@ embedded 4, L-stable, gamma = 41/200, seven implicit stages; measured: for a giv
 stroke error fewer Newton iterations than the others, docs/DYNAMICS.md); ``esdirk4``
 and ``esdirk3`` are ARK4(3)6L[2]SA and ARK3(2)4L[2]SA; ``trbdf2`` is TR-BDF2 (Bank et
 al. 1985; Hosea & Shampine 1996, as MATLAB's ode23tb; order 2 with its third-order
-companion); ``trapezoidal`` the trapezoidal rule (fixed steps only). All implicit stages have the same coefficient
-c = gamma h, so one kind of tangent, and one factor, serves every stage. L-stable: a
+companion); ``trapezoidal`` the trapezoidal rule (fixed steps only). All implicit
+stages have the same coefficient c = gamma h, so one kind of tangent, and one factor,
+serves every stage. L-stable: a
 stiff mode left unresolved by the step is damped, never amplified (the membranes'
 1-8.5 kHz modes and k_B up to 1e8 N/m need no step of their own); stiffly accurate
 (the quasi-static level is an index-1 DAE). The local error is the embedded estimate,
@@ -271,7 +272,8 @@ class StepperMemory:
 @dataclass(frozen=True)
 class Segment:
     """One accepted step [t0, t1] of the inertial level, both ends packed (q, q', q'', e,
-    e', e'', Q, Q', Q''; :func:`_pack_end`), for states at times inside it (:func:`segment_state`)."""
+    e', e'', Q, Q', Q''; :func:`_pack_end`), for states at times inside it
+    (:func:`segment_state`)."""
 
     data: np.ndarray       # (2, 3 n + 15 N)
     t0: float
@@ -447,8 +449,8 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
     0 converged, 1 not converged, 2 tangent not positive definite, 3 not finite.
 
     Simplified Newton: the factor of the stage tangent in (bT, dinv) is reused while
-    factor[0] says it is valid for this c (every implicit stage of a step has the same c) and
-    the iteration contracts by at least 2 per step; otherwise the tangent is evaluated
+    factor[0] says it is valid for this c (every implicit stage of a step has the same
+    c) and the iteration contracts by at least 2 per step; otherwise the tangent is evaluated
     and factorised again at the current iterate (factor[0] set)."""
     k0, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity = P[:10]
     mass, cd, alpha = P[10], P[11], P[12]
