@@ -193,3 +193,78 @@ def test_mirror_pin_only_from_the_symmetric_branch_and_on_the_compiled_path():
         assert numpy_state.ok and 'rotation held' not in numpy_state.message
     finally:
         kernels.set_backend(old)
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba is not installed')
+def test_warm_update_makes_its_energy_once_in_the_compiled_call(monkeypatch):
+    """The warm update's hot path: one compiled call (the stiffness table of the command
+    and the Newton steps), no Energy built in Python (System.energy is not called), and
+    the same state, bitwise, as solve_full of the Energy that System.energy builds."""
+    from dea_twin.model.system import System
+    twin = Twin(load_scene(None, de_stiffness=[1.9e4, 2.1e4, 2.0e4], activation_drop=0.3))
+    q0 = twin.state.q.copy()
+    a = np.array([0.2, 0.9, 0.4])
+    energy = twin.system.energy(a)
+    m = fidelity._model(twin.geometry, energy)
+    o = twin.options
+    plain = fidelity.solve_full(energy, q0, tol=o.tol, max_iter=o.max_iter, max_step=o.max_step)
+    calls = {'energy': 0, 'compiled': 0}
+    real_energy, real_compiled = System.energy, kernels.newton_solve_command
+
+    def counted_energy(self, *args, **kw):
+        calls['energy'] += 1
+        return real_energy(self, *args, **kw)
+
+    def counted_compiled(*args, **kw):
+        calls['compiled'] += 1
+        return real_compiled(*args, **kw)
+
+    monkeypatch.setattr(System, 'energy', counted_energy)
+    monkeypatch.setattr(kernels, 'newton_solve_command', counted_compiled)
+    s = twin.update(activation=a)
+    assert calls == {'energy': 0, 'compiled': 1}
+    assert s.ok and s.result.error_estimate <= o.tol * m.length
+    assert np.array_equal(s.q, plain.x) and np.array_equal(s.result.hessian, plain.hessian)
+    assert (s.iterations, s.result.evaluations) == (plain.iterations, plain.evaluations)
+    assert s.result.error_estimate == plain.error_estimate
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba is not installed')
+def test_command_solve_refuses_like_system_energy():
+    """solve_command raises what System.energy raises (a pull-in named by taxel, a wrong
+    shape), before any solve."""
+    from dea_twin.model.errors import PullInError
+    twin = Twin(load_scene(None, activation_drop=0.5))
+    o = twin.options
+    q0 = twin.state.q.copy()
+    for bad, error, words in ((np.array([0.0, 0.0, 2.0]), PullInError, 'taxel 3'),
+                              (np.array([0.0, 1.0]), ValueError, 'shape')):
+        with pytest.raises(error, match=words):
+            fidelity.solve_command(twin.system, bad, None, q0, tol=o.tol,
+                                   max_iter=o.max_iter, max_step=o.max_step)
+    assert np.array_equal(twin.state.q, q0)
+
+
+@pytest.mark.parametrize('tol', [1e-10, 1e-12])
+def test_long_warm_step_with_a_chord_step_is_the_reference_minimum(tol):
+    """A full activation of the middle taxel from state (c), the compiled path's longest
+    warm step (it takes a chord step: see kernels' module docstring): a verified minimum
+    within tol of the trust-region solver's answer to 1e-14 on the numpy backend."""
+    twin = Twin(load_scene(None, solver_tolerance=tol))
+    a = np.array(A2)
+    energy = Energy(twin.geometry, effective_de_stiffness(a, twin.scene))
+    m = fidelity._model(twin.geometry, energy)
+    old = kernels.set_backend('numpy')
+    try:
+        ref = minimize(energy, twin.reference.q, tol=1e-14, max_iter=300)
+    finally:
+        kernels.set_backend(old)
+    assert ref.ok
+    for command in (a, np.zeros(3), a):          # there, back to (c), there again
+        s = twin.update(activation=command)
+        assert s.ok and s.result.error_estimate <= tol * m.length
+        assert_verified_minimum(twin, s)
+    # In units of L_ref, rotations as the arc r theta (the units of the certificate).
+    assert_allclose(s.q / m.s, ref.x / m.s, rtol=0, atol=10 * tol)
+    assert_allclose(twin.update(activation=np.zeros(3)).q / m.s, twin.reference.q / m.s,
+                    rtol=0, atol=10 * tol)

@@ -172,7 +172,7 @@ def test_command_energy_equals_a_fresh_energy(backend):
                 assert np.array_equal(x, y)
             assert np.array_equal(fast.k, fresh.k)
         assert np.array_equal(system.energy(np.zeros(5)).k, template_k)
-        assert np.array_equal(system._template.k, template_k)
+        assert np.array_equal(system.template.k, template_k)
         with pytest.raises(PullInError, match='taxel 2'):
             system.energy(np.array([0, 1.0 / scene.activation_drop, 0, 0, 0]))
     finally:

@@ -105,12 +105,16 @@ def targets(rows: list[dict]) -> list[dict]:
 def update_parts(repeats: int = 3000) -> dict:
     """Median cost [us] of one warm Twin.update at N = 3 (nominal scene), and of its parts.
 
-    'update': the whole call; 'command': the validation (Twin.command); 'energy': the
-    energy of the command (System.energy); 'compiled solve': the compiled Newton solve
-    alone (kernels.newton_solve on a prebuilt energy); 'solve seam': StaticSolver.solve
-    (fidelity dispatch, SolveResult); 'Twin.solve': energy + seam + State; 'adopt': the
-    bookkeeping after a verified solve (Twin._adopt). The commands cycle through nine
-    activations of the middle taxel, so every call moves the state.
+    The update is Twin.command (the validation), then Twin.solve (StaticSolver.
+    solve_command: the command's stiffness table and the Newton solve in one compiled
+    call, kernels.newton_solve_command, then the SolveResult; then the State), then
+    Twin._adopt. 'update': the whole call; 'command': the validation; 'compiled solve':
+    kernels.newton_solve_command alone; 'solve seam': StaticSolver.solve_command (the
+    compiled solve, the fidelity dispatch, the SolveResult); 'Twin.solve': the seam and
+    the State; 'adopt': the bookkeeping after a verified solve. The commands cycle
+    through nine activations of the middle taxel, so every call moves the state.
+    'iterations' and 'evaluations' are the compiled solve's for one of the moves
+    (iterations count its chord steps too, evaluations its first-order ones).
     """
     from ..model import fidelity, kernels
     from ..model.scene import load_scene
@@ -129,25 +133,29 @@ def update_parts(repeats: int = 3000) -> dict:
         return statistics.median(ts) * 1e6
 
     out = {'update': med(lambda i: twin.update(activation=cmds[i % 9]))}
-    q = twin.state.q.copy()
-    energies = [twin.system.energy(a) for a in cmds]
-    m = fidelity._model(twin.geometry, energies[0])
-    o = twin.options
-    out['command'] = med(lambda i: twin.command(cmds[i % 9], None))
-    out['energy'] = med(lambda i: twin.system.energy(cmds[i % 9]))
-    out['compiled solve'] = med(lambda i: kernels.newton_solve(
-        energies[i % 9], q, m.s, m.energy, m.norm_scale, o.tol, o.max_iter, o.max_step))
-    out['solve seam'] = med(lambda i: twin.solver.solve(twin.system, energies[i % 9], q, o,
-                                                        reference_q=twin.reference.q))
-    out['Twin.solve'] = med(lambda i: twin.solve(cmds[i % 9], q))
-    # A cycle of states, each solved from the one before, adopted in turn.
+    # A cycle of states, each solved from the one before, adopted in turn; the parts
+    # solve command i from state i - 1 (every part does the work of a real move).
     twin.update(activation=cmds[-1])
     states, last = [], twin.state
     for a in cmds:
         last = twin.solve(a, last.q)
         states.append(last)
+    starts = [states[i - 1].q for i in range(9)]
+    system, o, ref = twin.system, twin.options, twin.reference.q
+    t = system.template
+    m = fidelity._model(twin.geometry, t)
+    k = np.empty_like(t.k)
+    drop = twin.scene.activation_drop
+    out['command'] = med(lambda i: twin.command(cmds[i % 9], None))
+    out['compiled solve'] = med(lambda i: kernels.newton_solve_command(
+        t, cmds[i % 9], drop, k, starts[i % 9], m.s, m.energy, m.norm_scale, o.tol,
+        o.max_iter, o.max_step))
+    out['solve seam'] = med(lambda i: twin.solver.solve_command(
+        system, cmds[i % 9], None, starts[i % 9], o, reference_q=ref))
+    out['Twin.solve'] = med(lambda i: twin.solve(cmds[i % 9], starts[i % 9]))
     out['adopt'] = med(lambda i: twin._adopt(states[i % 9], str, None))
     out['iterations'] = states[4].iterations
+    out['evaluations'] = states[4].result.evaluations
     return out
 
 
@@ -231,14 +239,17 @@ def markdown(record: dict) -> str:
                  f"{r['violations']} | {r['iterations']} | {r['indefinite_steps']} |")
     s.append('\n## Where a warm update goes (N = 3, nominal scene, median per call [us])\n')
     s.append('Each part timed alone, as the update runs it (`dea_twin.bench.coldstart.'
-             'update_parts`: nine small moves of the middle taxel in turn); the parts overlap '
-             '(the solve seam contains the compiled solve, Twin.solve contains the energy and '
-             "the seam). The 'hybr task' rows are whole updates on the work-precision task "
-             '(reference to the middle taxel fully activated, and back).\n')
+             'update_parts`: nine small moves of the middle taxel in turn). The update is '
+             'command + Twin.solve + adopt; the parts overlap (the compiled solve makes the '
+             "command's stiffness table and runs the Newton steps in one call; the solve seam "
+             'contains it, Twin.solve contains the seam and the State). The '
+             "'hybr task' rows are whole updates on the work-precision task (reference to "
+             'the middle taxel fully activated, and back).\n')
     s.append('| part | us |')
     s.append('|---|---:|')
     for k, v in parts.items():
-        if k != 'iterations':
+        if k not in ('iterations', 'evaluations'):
             s.append(f'| {k} | {v:.2f} |')
-    s.append(f"\nNewton iterations of the compiled solve per update: {parts['iterations']}.\n")
+    s.append(f"\nIterations of the compiled solve per small move: {parts['iterations']} "
+             f"(Newton and chord steps), {parts.get('evaluations', 'n/a')} evaluations.\n")
     return '\n'.join(s) + '\n'

@@ -67,6 +67,16 @@ LINEARISED = Status.LINEARISED
 REDUCED_UNVERIFIED = Status.REDUCED_UNVERIFIED
 NO_PINS = kernels.NO_PINS
 AUTO_MARGIN = 0.1     # auto picks 'reduced' when the gravity shift <= AUTO_MARGIN * tol
+CONVERGED_MESSAGE = MESSAGES[CONVERGED]
+# SolveResult's fields in order: the fast path builds its result with positional
+# arguments (matching 15 keywords costs ~0.4 us, a third of the Python around a warm
+# N = 3 solve), so the order is checked here, once.
+_RESULT_FIELDS = ('x', 'converged', 'stable', 'status', 'message', 'iterations', 'residual',
+                  'error_estimate', 'energy', 'evaluations', 'solve_time', 'indefinite_steps',
+                  'first_correction', 'hessian', 'stiffness_scale')
+if tuple(f.name for f in dataclasses.fields(SolveResult)) != _RESULT_FIELDS:
+    raise ImportError('SolveResult fields changed: update fidelity._RESULT_FIELDS and '
+                      'fidelity._fast_result')
 
 
 class _Model(Scaling):
@@ -113,21 +123,58 @@ def solve_full(energy: Energy, q0: np.ndarray, *, tol: float, max_iter: int, max
                         pivot_floor=pivot_floor)
     t0 = time.perf_counter()
     m = model or _model(energy.geometry, energy)
-    status, q, it, ev, V, gmax, Hz, pn, first = kernels.newton_solve(
-        energy, q0, m.s, m.energy, m.norm_scale, tol, max_iter, max_step, pins)
+    fast = kernels.newton_solve(energy, q0, m.s, m.energy, m.norm_scale, tol, max_iter,
+                                max_step, pins)
+    return _fast_result(fast, m, t0, lambda: energy, q0, tol, max_iter, max_step)
+
+
+def solve_command(system, activation: np.ndarray, voltage: np.ndarray | None, q0: np.ndarray,
+                  *, tol: float, max_iter: int, max_step: float) -> SolveResult:
+    """solve_full(system.energy(activation, voltage), q0, ...) for a command of ``system``
+    (a System), the warm update's path: with the compiled backend the command's
+    stiffness table is made in the compiled solve itself
+    (:func:`kernels.newton_solve_command`), and an Energy is built only when the
+    trust-region fallback needs one. The same answer, certificate and errors
+    (PullInError where s a_i >= 1) as solve_full of that energy.
+    """
+    t = system.template
+    if kernels.backend() != 'numba' or not kernels.supports(t):
+        return solve_full(system.energy(activation, voltage), q0, tol=tol, max_iter=max_iter,
+                          max_step=max_step)
+    t0 = time.perf_counter()
+    scene = system.scene
+    a = np.asarray(activation, dtype=float)
+    if a.shape != (scene.n,):
+        system.energy(activation, voltage)        # raises ValueError
+    m = _model(t.geometry, t)
+    k = np.empty(t.k.shape)
+    fast = kernels.newton_solve_command(t, a, scene.activation_drop, k, q0, m.s, m.energy,
+                                        m.norm_scale, tol, max_iter, max_step)
+    if fast[0] == kernels.SOFTENED_AWAY:
+        system.energy(activation, voltage)        # raises PullInError, named
+    return _fast_result(fast, m, t0, lambda: system.energy(activation, voltage), q0, tol,
+                        max_iter, max_step)
+
+
+def _fast_result(fast: tuple, m: _Model, t0: float, energy_of, q0: np.ndarray, tol: float,
+                 max_iter: int, max_step: float) -> SolveResult:
+    """The SolveResult of a compiled Newton solve (``fast``: newton_solve's tuple), or, when
+    it did not converge, of the trust-region solver from the same start on energy_of()
+    (its iterations are added): the fallback is exactly the solver the project had
+    without the fast path."""
+    status, q, it, ev, V, gmax, Hz, pn, first = fast
     if status != CONVERGED:
-        # The trust-region solver from the same start: the fallback is exactly the
-        # solver the project had without the fast path (its iterations are added).
-        r = minimize(energy, q0, tol=tol, max_iter=max_iter, max_step=max_step)
+        r = minimize(energy_of(), q0, tol=tol, max_iter=max_iter, max_step=max_step)
         return dataclasses.replace(r, iterations=r.iterations + it,
                                    evaluations=r.evaluations + ev,
                                    solve_time=time.perf_counter() - t0)
-    return SolveResult(x=q, converged=True, stable=True, status=CONVERGED,
-                       message='converged to a verified minimum', iterations=it,
-                       residual=gmax * m.stiffness * m.length, error_estimate=pn * m.length,
-                       energy=V, evaluations=ev, solve_time=time.perf_counter() - t0,
-                       hessian=Hz, stiffness_scale=m.stiffness,
-                       first_correction=first * m.length)
+    L = m.length
+    # Positional, in _RESULT_FIELDS' order: x, converged, stable, status, message,
+    # iterations, residual, error_estimate, energy, evaluations, solve_time,
+    # indefinite_steps, first_correction, hessian, stiffness_scale.
+    return SolveResult(q, True, True, CONVERGED, CONVERGED_MESSAGE, it, gmax * m.stiffness * L,
+                       pn * L, V, ev, time.perf_counter() - t0, 0, first * L, Hz,
+                       m.stiffness)
 
 
 def newton_step(energy: Energy, q: np.ndarray, m: _Model):

@@ -23,6 +23,21 @@ Hessian, a step longer than ``max_step``, a step that raises V past its
 rounding level, the iteration limit. The caller then runs
 :func:`dea_twin.model.solver.minimize`; so the fast path never changes *which*
 states are reported as verified, only how fast the easy ones are found.
+
+A long Newton step is followed by one chord step (Shamanskii's variant of Newton's
+method): the point it reaches is evaluated to first order only (V and the gradient,
+no Hessian), the step from there is solved with the factor at hand, and the full
+evaluation and a new factor follow at the chord's end. Which steps: those whose
+Newton correction pn has pn^4 > tol. With Newton's error going as e -> C e^2 and C
+about 1, such a start needs two more Newton steps after this one, and the chord step
+(its error e' -> ~ e' e / L_ref-ish, a few times to ten times smaller on the nominal
+scene) saves one of them; a shorter step's next Newton correction is already near tol
+and a chord step would only add an evaluation. Measured at N = 3 (a full activation
+of the middle taxel: corrections 2e-2, 2e-5, 6e-10, 5e-16): 2e-2, chord, 2e-6, 1e-12,
+three full evaluations and one of order 1 where there were four; small moves (first
+correction 2e-3) take no chord step. The chord step is judged as a Newton step is
+(:func:`_accepted`); one that fails is dropped and Newton goes on from the point
+before it. Each returned point has the same certificate either way.
 """
 
 from __future__ import annotations
@@ -34,19 +49,23 @@ import numpy as np
 
 try:  # numba is optional: the numpy path is always there
     import numba
-    from numba import njit
+    from numba import literal_unroll, njit
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only without numba
     numba = None
     HAVE_NUMBA = False
+
+    def literal_unroll(values):
+        return values
 
 BACKENDS = ('numpy', 'numba')
 _backend = os.environ.get('DEA_TWIN_BACKEND', 'numba' if HAVE_NUMBA else 'numpy')
 if _backend not in BACKENDS or (_backend == 'numba' and not HAVE_NUMBA):
     _backend = 'numpy'
 
-# Status codes of newton_solve (CONVERGED matches solver.CONVERGED).
-CONVERGED, FALLBACK, NOT_FINITE = 0, -1, 4
+# Status codes of newton_solve (CONVERGED matches solver.CONVERGED); SOFTENED_AWAY: the
+# command of newton_solve_command leaves a DE without stiffness (s a_i >= 1), not solved.
+CONVERGED, FALLBACK, NOT_FINITE, SOFTENED_AWAY = 0, -1, 4, -2
 NO_PINS = np.empty(0, dtype=np.int64)
 # A Cholesky pivot below PIVOT_FLOOR times the largest diagonal entry is rounding, not
 # curvature: the matrix is singular to float64 (a neutral mode), not positive definite.
@@ -138,19 +157,47 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     p = packed(energy)
     q = np.array(q0, dtype=float)              # the answer: the caller keeps it
     HzT = np.empty((p.n, 11))                  # kept too (SolveResult.hessian)
-    W, B, out = _work(p.n)
+    work, out = _work(p.n)
     status = _newton_short(q, _k(energy), p.T, s, p.gg, p.clamp, pins, e_ref, norm_scale, tol,
-                           max_iter, max_step, p.has_frame, p.has_gravity, W, B, HzT, out)
+                           max_iter, max_step, p.has_frame, p.has_gravity, work, HzT)
+    return _newton_answer(status, q, HzT, out)
+
+
+def newton_solve_command(template, activation: np.ndarray, drop: float, k: np.ndarray,
+                         q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale: float,
+                         tol: float, max_iter: int, max_step: float):
+    """:func:`newton_solve` for the energy of a command (the warm update's path), its
+    stiffness table made in the same compiled call: ``template``'s (the energy at zero
+    activation, whose DE columns are the k_DE,i) with the DE columns softened by the
+    activations (N,), k_DE,i (1 - drop a_i) (:func:`soften`, MODEL.md section 4),
+    written to k (N, 5). The energy solved is Energy(..., stiffness=k, like=template).
+
+    Returns newton_solve's tuple; status SOFTENED_AWAY, with nothing solved and k
+    undefined, when some drop a_i >= 1 (or is NaN).
+    """
+    p = packed(template)
+    q = np.array(q0, dtype=float)
+    HzT = np.empty((p.n, 11))
+    work, out = _work(p.n)
+    status = _newton_command(activation, drop, _k(template), k, q, p.T, s, p.gg, p.clamp,
+                             e_ref, norm_scale, tol, max_iter, max_step, p.has_frame,
+                             p.has_gravity, work, HzT)
+    return _newton_answer(status, q, HzT, out)
+
+
+def _newton_answer(status: int, q: np.ndarray, HzT: np.ndarray, out: np.ndarray) -> tuple:
     it, ev, V, pn, first, gmax = out.tolist()
     return status, q, int(it), int(ev), V, gmax, HzT.T, pn, first
 
 
 def _work(n: int) -> tuple:
-    """Work arrays of :func:`_newton_short` for n coordinates, kept per thread (as
-    :func:`_scratch`): W (7, n), B (2, n, 11), out (6,)."""
+    """Work array of :func:`_newton_short` for n coordinates, kept per thread (as
+    :func:`_scratch`): (work (29 n + 6,), its last 6 entries, the solve's outputs). One
+    array, not three: numba's dispatch costs ~0.05 us per array argument."""
     buf = getattr(_local, 'short', None)
-    if buf is None or buf[0].shape[1] != n:
-        buf = _local.short = (np.empty((7, n)), np.empty((2, n, 11)), np.empty(6))
+    if buf is None or buf[0].shape[0] != 29 * n + 6:
+        work = np.empty(29 * n + 6)
+        buf = _local.short = (work, work[29 * n:])
     return buf
 
 
@@ -211,6 +258,10 @@ def jit_inline(f):
 # of each one's tail and head point (-1: no tail, the bias anchor H_i).
 SPRING_TAILS = (0, 2, 4, 7, -1)
 SPRING_HEADS = (2, 4, 7, 9, 4)
+# The element numbers, for loops unrolled at compile time (literal_unroll): each copy of
+# the body sees its element's number, and so its ends in the tables above, as a constant
+# (the branches on them fold away: the energy's value costs half as much at N = 3).
+SPRING_KINDS = (0, 1, 2, 3, 4)
 
 
 @jit_inline
@@ -251,6 +302,47 @@ def local(q, i, N, clamp, X, idx):
             X[a] = q[j]
 
 
+@jit_inline
+def _add_spring_hessian(Hl, t, ta, hd, K00, K01, K11, uthx, uthy):
+    """Hl (11, 11) += J^T K J of element t of a taxel: K = [[K00, K01], [K01, K11]] its
+    stiffness d2E/du2 [N/m], J = du/d(local) with -I on the tail slots (ta, ta + 1; none
+    for ta < 0), +I on the head slots (hd, hd + 1) and, for the DE elements (t 1, 2),
+    u_theta = (uthx, uthy) on slot 6. Written out block by block: with t, ta and hd
+    constants of an unrolled loop this is straight-line code (a loop over J's nonzero
+    columns was a third of the evaluation at N = 3), and each entry receives the same
+    products, in the same order, as that loop gave it."""
+    if ta >= 0:
+        Hl[ta, ta] += K00
+        Hl[ta, ta + 1] += K01
+        Hl[ta + 1, ta] += K01
+        Hl[ta + 1, ta + 1] += K11
+        Hl[ta, hd] -= K00
+        Hl[ta, hd + 1] -= K01
+        Hl[ta + 1, hd] -= K01
+        Hl[ta + 1, hd + 1] -= K11
+        Hl[hd, ta] -= K00
+        Hl[hd, ta + 1] -= K01
+        Hl[hd + 1, ta] -= K01
+        Hl[hd + 1, ta + 1] -= K11
+    Hl[hd, hd] += K00
+    Hl[hd, hd + 1] += K01
+    Hl[hd + 1, hd] += K01
+    Hl[hd + 1, hd + 1] += K11
+    if t == 1 or t == 2:
+        kx = K00 * uthx + K01 * uthy           # K u_theta
+        ky = K01 * uthx + K11 * uthy
+        if ta >= 0:
+            Hl[ta, 6] -= kx
+            Hl[ta + 1, 6] -= ky
+            Hl[6, ta] -= kx
+            Hl[6, ta + 1] -= ky
+        Hl[hd, 6] += kx
+        Hl[hd + 1, 6] += ky
+        Hl[6, hd] += kx
+        Hl[6, hd + 1] += ky
+        Hl[6, 6] += kx * uthx + ky * uthy
+
+
 @_jit
 def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g, bT):
     """V(q); fills g (n,) for order >= 1 and, for order 2, bT (n, 11), the transpose of the
@@ -266,9 +358,6 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
     idx = np.empty(11, np.int64)
     gl = np.empty(11)
     Hl = np.empty((11, 11))
-    cs = np.empty(5, np.int64)
-    c0 = np.empty(5)
-    c1 = np.empty(5)
     # (tail slot x, head slot x) of the five springs; -1: no tail (the bias anchor).
     tails, heads = SPRING_TAILS, SPRING_HEADS
     V = 0.0
@@ -284,7 +373,7 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
             Hl[:, :] = 0.0
         fth0 = 0.0
         fth1 = 0.0
-        for t in range(5):
+        for t in literal_unroll(SPRING_KINDS):
             ta, hd = tails[t], heads[t]
             ux, uy = separation(X, t, rc0, rc1, Hb[i])
             ll = np.sqrt(ux * ux + uy * uy)
@@ -314,25 +403,7 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
             K00 = a1 * ex * ex + tt
             K01 = a1 * ex * ey
             K11 = a1 * ey * ey + tt
-            # Nonzero columns of J (2 x 11): -I on the tail, +I on the head, u_theta on slot 6.
-            m = 0
-            if ta >= 0:
-                cs[0], c0[0], c1[0] = ta, -1.0, 0.0
-                cs[1], c0[1], c1[1] = ta + 1, 0.0, -1.0
-                m = 2
-            cs[m], c0[m], c1[m] = hd, 1.0, 0.0
-            cs[m + 1], c0[m + 1], c1[m + 1] = hd + 1, 0.0, 1.0
-            m += 2
-            if t == 1 or t == 2:
-                cs[m], c0[m], c1[m] = 6, uthx, uthy
-                m += 1
-            for aa in range(m):               # Hl += J^T K J
-                j0, j1 = c0[aa], c1[aa]
-                kj0 = K00 * j0 + K01 * j1
-                kj1 = K01 * j0 + K11 * j1
-                sa = cs[aa]
-                for bb in range(m):
-                    Hl[sa, cs[bb]] += kj0 * c0[bb] + kj1 * c1[bb]
+            _add_spring_hessian(Hl, t, ta, hd, K00, K01, K11, uthx, uthy)
         if order >= 2:
             Hl[6, 6] += fth0 * rc0 + fth1 * rc1
         if has_frame and kF[i] != 0.0:
@@ -541,6 +612,28 @@ def _tangent(q, s, e_ref, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravit
     return True
 
 
+@jit_inline
+def _accepted(V, V_try, gz, p, g_try, s, e_ref, gmax):
+    """The fast path's test of a step p (scaled) from a point with energy V, scaled
+    gradient gz and largest entry gmax to one with V_try and unscaled gradient g_try:
+    V must not rise past its rounding level; the step must give 1e-4 of the decrease
+    its quadratic model predicts (p = -A^-1 gz for the factor A of the step: the
+    prediction is -gz.p / 2), or, below V's rounding, lower the largest gradient entry.
+    False otherwise (and for a V_try that is not finite): the trust region decides."""
+    noise = 1e3 * 2.220446049250313e-16 * (abs(V) + e_ref)
+    if not (np.isfinite(V_try) and V_try <= V + noise):
+        return False
+    predicted = 0.0
+    for j in range(gz.shape[0]):
+        predicted -= 0.5 * gz[j] * p[j]
+    if predicted * e_ref <= noise:
+        gmax_try = 0.0
+        for j in range(gz.shape[0]):
+            gmax_try = max(gmax_try, abs(g_try[j] * s[j] / e_ref))
+        return gmax_try < gmax
+    return (V - V_try) / e_ref >= 1e-4 * predicted
+
+
 @_jit
 def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, HF, gg, clamp,
             has_frame, has_gravity, pins, gz, Hz, out, g, band, dinv, p, dq, q_try, g_try,
@@ -548,9 +641,9 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
     # Hz: (n, 11) transposed scaled band, filled at the returned point. g .. b_try: work
     # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read. The band
     # is factorised in place (a smaller working set than a separate factor). pins: indices
-    # of coordinates held at their q0 values (see _pin).
+    # of coordinates held at their q0 values (see _pin). A Newton correction pn with
+    # pn^4 > tol is followed by a chord step with its factor (see the module docstring).
     n = q.shape[0]
-    eps = 2.220446049250313e-16
     V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
     evaluations = 1
     iterations = 0
@@ -587,34 +680,51 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         if iterations >= max_iter or norm_scale * np.sqrt(p2) > max_step:
             break
         iterations += 1
+        chord = pn * pn * pn * pn > tol and iterations < max_iter
         for j in range(n):
+            dq[j] = s[j] * p[j]
+        _arc_step(q, dq, Hb, q_try)
+        V_try = _evaluate(q_try, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
+                          1 if chord else 2, g_try, b_try)
+        evaluations += 1
+        for t in range(pins.shape[0]):
+            g_try[pins[t]] = 0.0
+        if not _accepted(V, V_try, gz, p, g_try, s, e_ref, gmax):
+            break                                  # let the trust region decide
+        q[:] = q_try
+        g, g_try = g_try, g
+        V = V_try
+        if not chord:
+            band, b_try = b_try, band
+            continue
+        # The chord step: the factor of the last point (in band), the gradient here.
+        iterations += 1
+        gmax = 0.0
+        p2 = 0.0
+        for j in range(n):
+            gz[j] = g[j] * s[j] / e_ref
+            p[j] = -gz[j]
+            gmax = max(gmax, abs(gz[j]))
+        _cho_solve(band, dinv, p)
+        for j in range(n):
+            p2 += p[j] * p[j]
             dq[j] = s[j] * p[j]
         _arc_step(q, dq, Hb, q_try)
         V_try = _evaluate(q_try, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
                           g_try, b_try)
         evaluations += 1
-        if not np.isfinite(V_try):
-            break
         for t in range(pins.shape[0]):
             g_try[pins[t]] = 0.0
-        noise = 1e3 * eps * (abs(V) + e_ref)
-        if V_try > V + noise:
-            break                                  # a rising V: let the trust region decide
-        predicted = 0.0                            # -(g.p + p.H.p/2) = |p|_H^2 / 2 for Newton
-        for j in range(n):
-            predicted -= 0.5 * gz[j] * p[j]
-        if predicted * e_ref <= noise:
-            gmax_try = 0.0
-            for j in range(n):
-                gmax_try = max(gmax_try, abs(g_try[j] * s[j] / e_ref))
-            if not gmax_try < gmax:
-                break
-        elif (V - V_try) / e_ref < 1e-4 * predicted:
-            break
-        q[:] = q_try
-        g, g_try = g_try, g
-        band, b_try = b_try, band
-        V = V_try
+        if (norm_scale * np.sqrt(p2) <= max_step
+                and _accepted(V, V_try, gz, p, g_try, s, e_ref, gmax)):
+            q[:] = q_try
+            g, g_try = g_try, g
+            band, b_try = b_try, band
+            V = V_try
+        else:                                      # Newton goes on from the last point
+            V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
+                          g, band)
+            evaluations += 1
     if status != 0:     # converged: gz and Hz are those at q; else band may be factorised
         if np.isfinite(V):
             _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
@@ -816,10 +926,28 @@ def _largest_move(a, b, w):
 
 @_jit
 def _newton_short(q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_iter, max_step,
-                  has_frame, has_gravity, W, B, Hz, out):
-    """:func:`_newton` with its constants and work arrays in a few arrays (T, W, B; see
-    Packed and _work): the same computation, half the arguments to dispatch."""
+                  has_frame, has_gravity, work, Hz):
+    """:func:`_newton` with its constants and work arrays in a few arrays (T: see Packed;
+    work: see _work, W (7, n) | B (2, n, 11) | out (6,)): the same computation, a third
+    of the arguments to dispatch."""
+    n = q.shape[0]
+    W = work[:7 * n].reshape((7, n))
+    B = work[7 * n:29 * n].reshape((2, n, 11))
+    out = work[29 * n:29 * n + 6]
     return _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, T[:, 0:5],
                    T[:, 5], T[:, 6:8], T[:, 8], T[:, 9:11], gg, clamp, has_frame,
                    has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3], W[4], W[5],
                    W[6], B[1])
+
+
+@_jit
+def _newton_command(a, drop, k0, k, q, T, s, gg, clamp, e_ref, norm_scale, tol, max_iter,
+                    max_step, has_frame, has_gravity, work, Hz):
+    """k = k0 with its DE columns softened by the activations a (:func:`soften`, from
+    k0's own DE column), then :func:`_newton_short` with it (no pins); -2
+    (SOFTENED_AWAY) without a solve when some drop a_i >= 1."""
+    k[:, :] = k0
+    if not _soften(k, k0[:, 1], drop, a) < 1.0:
+        return -2
+    return _newton_short(q, k, T, s, gg, clamp, np.empty(0, np.int64), e_ref, norm_scale,
+                         tol, max_iter, max_step, has_frame, has_gravity, work, Hz)

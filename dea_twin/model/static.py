@@ -89,3 +89,16 @@ class StaticSolver:
         # fidelity's module docstring: the pin saves nothing there).
         pins = fidelity.mirror_pins(energy) if not finish else fidelity.NO_PINS
         return fidelity.solve_reduced(energy, q0, finish=finish, pins=pins, **kw)
+
+    def solve_command(self, system: System, activation: np.ndarray, voltage: np.ndarray | None,
+                      q0: np.ndarray, options: SolveOptions,
+                      reference_q: np.ndarray | None = None) -> SolveResult:
+        """:meth:`solve` of the energy of a command, system.energy(activation, voltage) (N,)
+        (voltage [V] or None: named in a pull-in error): the warm update's path. At
+        fidelity 'full' the energy is made inside the compiled solve
+        (:func:`dea_twin.model.fidelity.solve_command`); the same answer either way."""
+        o = options
+        if o.fidelity == 'full' and o.pivot_floor == PIVOT_FLOOR:
+            return fidelity.solve_command(system, activation, voltage, q0, tol=o.tol,
+                                          max_iter=o.max_iter, max_step=o.max_step)
+        return self.solve(system, system.energy(activation, voltage), q0, o, reference_q)

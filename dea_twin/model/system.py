@@ -51,7 +51,7 @@ class System:
                           bias_free_length=bias_free_length, gravity_scale=gravity_scale)
         # A command (the warm update's path): the template's tables with the DE column
         # pair k_DE,i (1 - s a_i) put in, its packed arrays shared.
-        s, t = self.scene, self._template
+        s, t = self.scene, self.template
         a = np.asarray(activation, dtype=float)
         if a.shape != (s.n,):
             raise ValueError(f'activation has shape {a.shape}, expected ({s.n},)')
@@ -61,8 +61,10 @@ class System:
         return Energy(self.geometry, None, stiffness=k, like=t)
 
     @cached_property
-    def _template(self) -> Energy:
-        """The energy at zero activation, its packed arrays built: what commands copy."""
+    def template(self) -> Energy:
+        """The energy at zero activation, its packed arrays built: what the energies of
+        commands share (all but the stiffness table; see :meth:`energy`). Never written
+        to."""
         e = Energy(self.geometry, effective_de_stiffness(np.zeros(self.scene.n), self.scene))
         if kernels.backend() == 'numba' and kernels.supports(e):
             e.packed()

@@ -30,7 +30,7 @@ from .geometry import BLOCK, Q_GY, Q_TH, Geometry, Points
 from .kernels import largest_move
 from .scene import Scene
 from .sensing import capacitance
-from .solver import SolveResult
+from .solver import SolveResult, quick_constructor
 from .static import SolveOptions, StaticSolver
 from .status import FAILURES as SOLVER_FAILURES, Status
 from .system import System
@@ -158,38 +158,9 @@ class State:
     solve_time = property(lambda self: self.result.solve_time)
 
 
-def _state_defaults() -> tuple[dict, frozenset] | None:
-    """(the defaults of State's fields, the names of those without one), or None when a
-    field has a default factory or State has a __post_init__ (then only State(...) will do)."""
-    if hasattr(State, '__post_init__'):
-        return None
-    defaults, required = {}, set()
-    for f in dataclasses.fields(State):
-        if f.default_factory is not dataclasses.MISSING:
-            return None
-        if f.default is dataclasses.MISSING:
-            required.add(f.name)
-        else:
-            defaults[f.name] = f.default
-    return defaults, frozenset(required)
-
-
-_STATE_FIELDS = _state_defaults()
-
-
-def _new_state(**values) -> State:
-    """State(**values) for the warm update's path, at half the cost: the frozen dataclass's
-    __init__ sets each field through object.__setattr__; here the instance dictionary is
-    filled at once, defaults first. Falls back to State(...) unless ``values`` names
-    exactly the required fields (plus any others), so a field added to State is never
-    left unset."""
-    if _STATE_FIELDS is None or not _STATE_FIELDS[1] <= values.keys():
-        return State(**values)
-    st = object.__new__(State)
-    d = st.__dict__
-    d.update(_STATE_FIELDS[0])
-    d.update(values)
-    return st
+# State(**values) for the warm update's path (solver.quick_constructor: half the cost of
+# the frozen dataclass's __init__).
+_new_state = quick_constructor(State)
 
 
 class Twin:
@@ -397,12 +368,11 @@ class Twin:
         """
         system = system or self.system
         a = np.asarray(activation, dtype=float)
-        energy = system.energy(a, voltage)
         reference = getattr(self, 'reference', None)
-        result = self.solver.solve(system, energy, q0, options or self.options,
-                                   reference_q=None if reference is None or system is not
-                                   self.system else reference.q)
-        return self._state(result, a, voltage, system)
+        result = self.solver.solve_command(system, a, voltage, q0, options or self.options,
+                                           reference_q=None if reference is None or system
+                                           is not self.system else reference.q)
+        return self._state(result, a, voltage, system, reference)
 
     def reset(self) -> State:
         """Back to the reference state (c): at rest, relaxed, uncharged, at the current
@@ -586,15 +556,16 @@ class Twin:
                 break
         return result
 
-    def _state(self, result: SolveResult, activation, voltage, system: System) -> State:
-        """A State from a solve, at the current simulated time; strokes are measured from the
-        reference (c)."""
-        reference = getattr(self, 'reference', None)
+    def _state(self, result: SolveResult, activation, voltage, system: System,
+               reference: State | None) -> State:
+        """A State from a solve, at the current simulated time; strokes are measured from
+        ``reference`` (the reference state (c); None while it is being solved)."""
         now = getattr(self, 'state', None)
-        return _new_state(q=result.x, activation=activation, voltage=voltage, result=result,
-                          geometry=system.geometry, t=0.0 if now is None else now.t,
-                          reference_y=(reference.reference_y if reference is not None
-                                       else result.x[Q_GY::BLOCK].copy()))
+        return _new_state({'q': result.x, 'activation': activation, 'voltage': voltage,
+                           'result': result, 'geometry': system.geometry,
+                           't': 0.0 if now is None else now.t,
+                           'reference_y': (reference.reference_y if reference is not None
+                                           else result.x[Q_GY::BLOCK].copy())})
 
     # -- the time response (MODEL.md 10; dea_twin/model/response.py) -------------------
     def simulate(self, t, voltage=None, activation=None, rtol: float | None = None):
