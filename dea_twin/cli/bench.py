@@ -305,11 +305,13 @@ certificate re-checks the answer, including the antisymmetric modes the pin cann
   iterations with its own banded Cholesky (transposed band storage, right-looking with
   reciprocal pivots, the band factorised in place and the forward solve fused into it;
   ~2x faster than LAPACK `dpbtrf` on the (11, n) layout here, scaling included).
-* N = 3 (n = 25): the compiled solve is ~10-15 us: the warm start takes 1-3 Newton
-  steps (tol 1e-4: 1; 1e-8: 2; 1e-10: 3), each step one evaluation (~0.9 us) and one
+* N = 3 (n = 25): the compiled solve is ~10 us: the warm start takes 1-3 Newton
+  steps (tol 1e-4: 1; 1e-8: 2; 1e-10: 3; a step longer than tol^(1/4) is followed by a
+  chord step with its factor, one evaluation of first order instead of a Newton step),
+  each step one evaluation (~0.7 us: the element loop unrolled at compile time) and one
   banded factorisation (~1 us), plus the certificate's at the answer; the rest is
-  calling the compiled loop (18 arguments: the per-taxel constants in one array) and
-  building the SolveResult.
+  calling the compiled loop (19 arguments: the per-taxel constants and the work arrays
+  in one array each) and building the SolveResult.
   scipy's hybr needs ~8-15 function evaluations, one dense Jacobian and MINPACK's
   O(n^2) updates. How the target is read: the peer is hybr with the analytic Jacobian
   as a user writes it, on the project's numpy energy (the issue expects a compiled
@@ -319,9 +321,10 @@ certificate re-checks the answer, including the antisymmetric modes the pin cann
   the floor is Python's cost of one call into the kernel per hybr evaluation against
   our single call, and 50x would need the whole solve below ~2.5 us, less than our
   compiled arithmetic alone. A `Twin.update` adds the command check (one compiled
-  pass for both bounds and NaN), the energy of the new stiffness (the scene's template
-  with one column pair replaced, its packed arrays shared) and the adopted State (whose
-  points and capacitance are computed only when read): the section "Where a warm update
+  pass for both bounds and NaN) and the adopted State (whose points and capacitance
+  are computed only when read); the energy of the new stiffness (the scene's template
+  with one column pair softened) is made inside the compiled solve, and an Energy
+  object only if the trust region has to take over: the section "Where a warm update
   goes" splits it.
 * The `linear` level costs about what a tolerance-1e-4 full solve costs at N = 3
   (one evaluation and one factorisation against three, but the same Python around

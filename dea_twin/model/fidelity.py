@@ -147,8 +147,7 @@ def solve_command(system, activation: np.ndarray, voltage: np.ndarray | None, q0
     if a.shape != (scene.n,):
         system.energy(activation, voltage)        # raises ValueError
     m = _model(t.geometry, t)
-    k = np.empty(t.k.shape)
-    fast = kernels.newton_solve_command(t, a, scene.activation_drop, k, q0, m.s, m.energy,
+    fast = kernels.newton_solve_command(t, a, scene.activation_drop, q0, m.s, m.energy,
                                         m.norm_scale, tol, max_iter, max_step)
     if fast[0] == kernels.SOFTENED_AWAY:
         system.energy(activation, voltage)        # raises PullInError, named

@@ -26,18 +26,20 @@ states are reported as verified, only how fast the easy ones are found.
 
 A long Newton step is followed by one chord step (Shamanskii's variant of Newton's
 method): the point it reaches is evaluated to first order only (V and the gradient,
-no Hessian), the step from there is solved with the factor at hand, and the full
-evaluation and a new factor follow at the chord's end. Which steps: those whose
-Newton correction pn has pn^4 > tol. With Newton's error going as e -> C e^2 and C
-about 1, such a start needs two more Newton steps after this one, and the chord step
-(its error e' -> ~ e' e / L_ref-ish, a few times to ten times smaller on the nominal
-scene) saves one of them; a shorter step's next Newton correction is already near tol
-and a chord step would only add an evaluation. Measured at N = 3 (a full activation
-of the middle taxel: corrections 2e-2, 2e-5, 6e-10, 5e-16): 2e-2, chord, 2e-6, 1e-12,
-three full evaluations and one of order 1 where there were four; small moves (first
-correction 2e-3) take no chord step. The chord step is judged as a Newton step is
+no Hessian), the step from there is solved with the factor already at hand, and the
+full evaluation and a new factor follow at the chord step's end. Which steps: those
+whose Newton correction pn (units of L_ref) has pn^4 > tol. Newton's error goes as
+e -> C e^2; with C about 1 such a start needs two more Newton steps after this one,
+and the chord step, which shrinks the error by a factor that falls with the step just
+taken (~0.1 on the nominal scene after a 2e-2 step), saves one of them at the cost of
+an evaluation of order 1 and two triangular solves (a factorisation and a Hessian
+fewer). A shorter step's next Newton correction is already near tol, and a chord step
+would only add an evaluation. Measured at N = 3, the middle taxel fully activated from
+state (c) (Newton corrections 2e-2, 2e-5, 6e-10, 5e-16: four full evaluations and
+factorisations): 2e-2, the chord step, 2e-6, 1e-12 (three and one of order 1); a small
+move (first correction 2e-3) takes none. The chord step is judged as a Newton step is
 (:func:`_accepted`); one that fails is dropped and Newton goes on from the point
-before it. Each returned point has the same certificate either way.
+before it. The returned point has the same certificate either way.
 """
 
 from __future__ import annotations
@@ -163,23 +165,23 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     return _newton_answer(status, q, HzT, out)
 
 
-def newton_solve_command(template, activation: np.ndarray, drop: float, k: np.ndarray,
-                         q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale: float,
-                         tol: float, max_iter: int, max_step: float):
+def newton_solve_command(template, activation: np.ndarray, drop: float, q0: np.ndarray,
+                         s: np.ndarray, e_ref: float, norm_scale: float, tol: float,
+                         max_iter: int, max_step: float):
     """:func:`newton_solve` for the energy of a command (the warm update's path), its
-    stiffness table made in the same compiled call: ``template``'s (the energy at zero
-    activation, whose DE columns are the k_DE,i) with the DE columns softened by the
-    activations (N,), k_DE,i (1 - drop a_i) (:func:`soften`, MODEL.md section 4),
-    written to k (N, 5). The energy solved is Energy(..., stiffness=k, like=template).
+    stiffness table made in the same compiled call, in a work array: ``template``'s (the
+    energy at zero activation, whose DE columns are the k_DE,i) with the DE columns
+    softened by the activations (N,), k_DE,i (1 - drop a_i) (:func:`soften`, MODEL.md
+    section 4). The energy solved is that of System.energy for the command.
 
-    Returns newton_solve's tuple; status SOFTENED_AWAY, with nothing solved and k
-    undefined, when some drop a_i >= 1 (or is NaN).
+    Returns newton_solve's tuple; status SOFTENED_AWAY, with nothing solved, when some
+    drop a_i >= 1 (or is NaN).
     """
     p = packed(template)
     q = np.array(q0, dtype=float)
     HzT = np.empty((p.n, 11))
     work, out = _work(p.n)
-    status = _newton_command(activation, drop, _k(template), k, q, p.T, s, p.gg, p.clamp,
+    status = _newton_command(activation, drop, _k(template), q, p.T, s, p.gg, p.clamp,
                              e_ref, norm_scale, tol, max_iter, max_step, p.has_frame,
                              p.has_gravity, work, HzT)
     return _newton_answer(status, q, HzT, out)
@@ -191,14 +193,15 @@ def _newton_answer(status: int, q: np.ndarray, HzT: np.ndarray, out: np.ndarray)
 
 
 def _work(n: int) -> tuple:
-    """Work array of :func:`_newton_short` for n coordinates, kept per thread (as
-    :func:`_scratch`): (work (29 n + 6,), its last 6 entries, the solve's outputs). One
-    array, not three: numba's dispatch costs ~0.05 us per array argument."""
+    """Work array of :func:`_newton_short` and :func:`_newton_command` for n = 9 N - 2
+    coordinates, kept per thread (as :func:`_scratch`): (work (29 n + 6 + 5 N,), its
+    entries 29 n .. 29 n + 6, the solve's outputs). One array, not four: numba's
+    dispatch costs ~0.05 us per array argument."""
     buf = getattr(_local, 'short', None)
-    if buf is None or buf[0].shape[0] != 29 * n + 6:
-        work = np.empty(29 * n + 6)
-        buf = _local.short = (work, work[29 * n:])
-    return buf
+    if buf is None or buf[2] != n:
+        work = np.empty(29 * n + 6 + 5 * ((n + 2) // 9))
+        buf = _local.short = (work, work[29 * n:29 * n + 6], n)
+    return buf[:2]
 
 
 def tangent_step(energy, q0: np.ndarray, s: np.ndarray, e_ref: float):
@@ -941,11 +944,13 @@ def _newton_short(q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_iter,
 
 
 @_jit
-def _newton_command(a, drop, k0, k, q, T, s, gg, clamp, e_ref, norm_scale, tol, max_iter,
+def _newton_command(a, drop, k0, q, T, s, gg, clamp, e_ref, norm_scale, tol, max_iter,
                     max_step, has_frame, has_gravity, work, Hz):
     """k = k0 with its DE columns softened by the activations a (:func:`soften`, from
-    k0's own DE column), then :func:`_newton_short` with it (no pins); -2
-    (SOFTENED_AWAY) without a solve when some drop a_i >= 1."""
+    k0's own DE column), in the tail of ``work`` (see _work), then :func:`_newton_short`
+    with it (no pins); -2 (SOFTENED_AWAY) without a solve when some drop a_i >= 1."""
+    n = q.shape[0]
+    k = work[29 * n + 6:29 * n + 6 + k0.size].reshape(k0.shape)
     k[:, :] = k0
     if not _soften(k, k0[:, 1], drop, a) < 1.0:
         return -2
