@@ -73,7 +73,7 @@ CONVERGED_MESSAGE = MESSAGES[CONVERGED]
 # N = 3 solve), so the order is checked here, once.
 _RESULT_FIELDS = ('x', 'converged', 'stable', 'status', 'message', 'iterations', 'residual',
                   'error_estimate', 'energy', 'evaluations', 'solve_time', 'indefinite_steps',
-                  'first_correction', 'hessian', 'stiffness_scale')
+                  'first_correction', 'hessian', 'stiffness_scale', 'start', 'moved')
 if tuple(f.name for f in dataclasses.fields(SolveResult)) != _RESULT_FIELDS:
     raise ImportError('SolveResult fields changed: update fidelity._RESULT_FIELDS and '
                       'fidelity._fast_result')
@@ -157,11 +157,11 @@ def solve_command(system, activation: np.ndarray, voltage: np.ndarray | None, q0
 
 def _fast_result(fast: tuple, m: _Model, t0: float, energy_of, q0: np.ndarray, tol: float,
                  max_iter: int, max_step: float) -> SolveResult:
-    """The SolveResult of a compiled Newton solve (``fast``: newton_solve's tuple), or, when
-    it did not converge, of the trust-region solver from the same start on energy_of()
-    (its iterations are added): the fallback is exactly the solver the project had
-    without the fast path."""
-    status, q, it, ev, V, gmax, Hz, pn, first = fast
+    """The SolveResult of a compiled Newton solve from q0 (``fast``: newton_solve's tuple),
+    or, when it did not converge, of the trust-region solver from the same start on
+    energy_of() (its iterations are added): the fallback is exactly the solver the
+    project had without the fast path."""
+    status, q, it, ev, V, gmax, Hz, pn, first, move = fast
     if status != CONVERGED:
         r = minimize(energy_of(), q0, tol=tol, max_iter=max_iter, max_step=max_step)
         return dataclasses.replace(r, iterations=r.iterations + it,
@@ -170,10 +170,10 @@ def _fast_result(fast: tuple, m: _Model, t0: float, energy_of, q0: np.ndarray, t
     L = m.length
     # Positional, in _RESULT_FIELDS' order: x, converged, stable, status, message,
     # iterations, residual, error_estimate, energy, evaluations, solve_time,
-    # indefinite_steps, first_correction, hessian, stiffness_scale.
+    # indefinite_steps, first_correction, hessian, stiffness_scale, start, moved.
     return SolveResult(q, True, True, CONVERGED, CONVERGED_MESSAGE, it, gmax * m.stiffness * L,
                        pn * L, V, ev, time.perf_counter() - t0, 0, first * L, Hz,
-                       m.stiffness)
+                       m.stiffness, q0, move * L)
 
 
 def newton_step(energy: Energy, q: np.ndarray, m: _Model):

@@ -154,14 +154,16 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
 
     Returns (status, q, iterations, evaluations, V, largest scaled gradient entry at q,
     Hz band (11, n), largest scaled Newton correction at q, the same at q0 (inf: not
-    positive definite)). Scaled: z = q / s, V / e_ref.
+    positive definite), the largest move from q0 to q max_j |q_j - q0_j| / s_j). Scaled:
+    z = q / s, V / e_ref.
     """
     p = packed(energy)
-    q = np.array(q0, dtype=float)              # the answer: the caller keeps it
+    q0 = np.asarray(q0, dtype=float)
+    q = np.empty(p.n)                          # the answer: the caller keeps it
     HzT = np.empty((p.n, 11))                  # kept too (SolveResult.hessian)
     work, out = _work(p.n)
-    status = _newton_short(q, _k(energy), p.T, s, p.gg, p.clamp, pins, e_ref, norm_scale, tol,
-                           max_iter, max_step, p.has_frame, p.has_gravity, work, HzT)
+    status = _newton_short(q0, q, _k(energy), p.T, s, p.gg, p.clamp, pins, e_ref, norm_scale,
+                           tol, max_iter, max_step, p.has_frame, p.has_gravity, work, HzT)
     return _newton_answer(status, q, HzT, out)
 
 
@@ -177,31 +179,33 @@ def newton_solve_command(template, activation: np.ndarray, drop: float, q0: np.n
     Returns newton_solve's tuple; status SOFTENED_AWAY, with nothing solved, when some
     drop a_i >= 1 (or is NaN).
     """
-    p = packed(template)
-    q = np.array(q0, dtype=float)
+    p = template.packed()
+    q0 = np.asarray(q0, dtype=float)
+    q = np.empty(p.n)
     HzT = np.empty((p.n, 11))
     work, out = _work(p.n)
-    status = _newton_command(activation, drop, _k(template), q, p.T, s, p.gg, p.clamp,
+    status = _newton_command(activation, drop, template.k, q0, q, p.T, s, p.gg, p.clamp,
                              e_ref, norm_scale, tol, max_iter, max_step, p.has_frame,
                              p.has_gravity, work, HzT)
     return _newton_answer(status, q, HzT, out)
 
 
 def _newton_answer(status: int, q: np.ndarray, HzT: np.ndarray, out: np.ndarray) -> tuple:
-    it, ev, V, pn, first, gmax = out.tolist()
-    return status, q, int(it), int(ev), V, gmax, HzT.T, pn, first
+    """newton_solve's tuple from the kernel's outputs out (7,)."""
+    it, ev, V, pn, first, gmax, move = out.tolist()
+    return status, q, int(it), int(ev), V, gmax, HzT.T, pn, first, move
 
 
 def _work(n: int) -> tuple:
     """Work array of :func:`_newton_short` and :func:`_newton_command` for n = 9 N - 2
-    coordinates, kept per thread (as :func:`_scratch`): (work (29 n + 6 + 5 N,), its
-    entries 29 n .. 29 n + 6, the solve's outputs). One array, not four: numba's
+    coordinates, kept per thread (as :func:`_scratch`): (work (29 n + 7 + 5 N,), its
+    entries 29 n .. 29 n + 7, the solve's outputs). One array, not four: numba's
     dispatch costs ~0.05 us per array argument."""
     buf = getattr(_local, 'short', None)
     if buf is None or buf[2] != n:
-        work = np.empty(29 * n + 6 + 5 * ((n + 2) // 9))
-        buf = _local.short = (work, work[29 * n:29 * n + 6], n)
-    return buf[:2]
+        work = np.empty(29 * n + 7 + 5 * ((n + 2) // 9))
+        buf = _local.short = (work, work[29 * n:29 * n + 7], n)
+    return buf[0], buf[1]
 
 
 def tangent_step(energy, q0: np.ndarray, s: np.ndarray, e_ref: float):
@@ -928,31 +932,39 @@ def _largest_move(a, b, w):
 
 
 @_jit
-def _newton_short(q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_iter, max_step,
+def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_iter, max_step,
                   has_frame, has_gravity, work, Hz):
-    """:func:`_newton` with its constants and work arrays in a few arrays (T: see Packed;
-    work: see _work, W (7, n) | B (2, n, 11) | out (6,)): the same computation, a third
-    of the arguments to dispatch."""
+    """:func:`_newton` from q = q0 (q: the answer), with its constants and work arrays in
+    a few arrays (T: see Packed; work: see _work, W (7, n) | B (2, n, 11) | out (7,)): the
+    same computation, a third of the arguments to dispatch; out[6] = the largest move
+    max_j |q_j - q0_j| / s_j."""
     n = q.shape[0]
+    q[:] = q0
     W = work[:7 * n].reshape((7, n))
     B = work[7 * n:29 * n].reshape((2, n, 11))
-    out = work[29 * n:29 * n + 6]
-    return _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, T[:, 0:5],
-                   T[:, 5], T[:, 6:8], T[:, 8], T[:, 9:11], gg, clamp, has_frame,
-                   has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3], W[4], W[5],
-                   W[6], B[1])
+    out = work[29 * n:29 * n + 7]
+    status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, T[:, 0:5],
+                     T[:, 5], T[:, 6:8], T[:, 8], T[:, 9:11], gg, clamp, has_frame,
+                     has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3], W[4], W[5],
+                     W[6], B[1])
+    move = 0.0
+    for j in range(n):
+        move = max(move, abs(q[j] - q0[j]) / s[j])
+    out[6] = move
+    return status
 
 
 @_jit
-def _newton_command(a, drop, k0, q, T, s, gg, clamp, e_ref, norm_scale, tol, max_iter,
+def _newton_command(a, drop, k0, q0, q, T, s, gg, clamp, e_ref, norm_scale, tol, max_iter,
                     max_step, has_frame, has_gravity, work, Hz):
     """k = k0 with its DE columns softened by the activations a (:func:`soften`, from
     k0's own DE column), in the tail of ``work`` (see _work), then :func:`_newton_short`
     with it (no pins); -2 (SOFTENED_AWAY) without a solve when some drop a_i >= 1."""
     n = q.shape[0]
-    k = work[29 * n + 6:29 * n + 6 + k0.size].reshape(k0.shape)
+    k = work[29 * n + 7:29 * n + 7 + k0.size].reshape(k0.shape)
     k[:, :] = k0
     if not _soften(k, k0[:, 1], drop, a) < 1.0:
         return -2
-    return _newton_short(q, k, T, s, gg, clamp, np.empty(0, np.int64), e_ref, norm_scale,
-                         tol, max_iter, max_step, has_frame, has_gravity, work, Hz)
+    return _newton_short(q0, q, k, T, s, gg, clamp, np.empty(0, np.int64), e_ref,
+                         norm_scale, tol, max_iter, max_step, has_frame, has_gravity, work,
+                         Hz)

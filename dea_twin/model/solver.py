@@ -107,6 +107,10 @@ class SolveResult:
     first_correction: float = float('inf')   # Newton correction at q0 [m] (inf: indefinite)
     hessian: np.ndarray | None = field(default=None, repr=False)   # scaled band at x
     stiffness_scale: float = field(default=1.0, repr=False)
+    # The start q0 (n,) (the caller's array, not a copy) and the largest move from it to x
+    # [m], rotations as the arc r theta, where the solve measured it (else None, NaN).
+    start: np.ndarray | None = field(default=None, repr=False, compare=False)
+    moved: float = field(default=float('nan'), compare=False)
 
     @property
     def ok(self) -> bool:

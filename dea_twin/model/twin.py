@@ -307,7 +307,9 @@ class Twin:
         old = self.state
         r = new.result
         arc, floor = self._move_scale
-        moved = largest_move(new.q, old.q, arc)     # rotations as the arc r theta
+        # The largest move, rotations as the arc r theta: the solve's own measure when it
+        # started from old.q (the compiled path has it), else measured here.
+        moved = r.moved if r.start is old.q else largest_move(new.q, old.q, arc)
         suspicious = r.indefinite_steps or moved > WALK_RATIO * r.first_correction + floor
         walk = self._walk(old, path) if suspicious else None
         snapped = False
@@ -466,7 +468,7 @@ class Twin:
             if np.any(np.abs(th) > np.pi):
                 x = result.x.copy()
                 x[Q_TH::BLOCK] = wrap_angle(th)
-                result = dataclasses.replace(result, x=x)
+                result = dataclasses.replace(result, x=x, start=None)   # its move is void
         if not result.ok:
             raise EquilibriumError(f'reference state (c) not solved: {result.message} '
                                    f'(after {result.iterations} iterations, residual '
