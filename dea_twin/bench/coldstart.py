@@ -144,11 +144,10 @@ def update_parts(repeats: int = 3000) -> dict:
     system, o, ref = twin.system, twin.options, twin.reference.q
     t = system.template
     m = fidelity._model(twin.geometry, t)
-    drop = twin.scene.activation_drop
+    c = kernels.command_constants(t, m.s, m.energy, m.norm_scale, twin.scene.activation_drop)
     out['command'] = med(lambda i: twin.command(cmds[i % 9], None))
     out['compiled solve'] = med(lambda i: kernels.newton_solve_command(
-        t, cmds[i % 9], drop, starts[i % 9], m.s, m.energy, m.norm_scale, o.tol,
-        o.max_iter, o.max_step))
+        c, cmds[i % 9], starts[i % 9], o.tol, o.max_iter, o.max_step))
     out['solve seam'] = med(lambda i: twin.solver.solve_command(
         system, cmds[i % 9], None, starts[i % 9], o, reference_q=ref))
     out['Twin.solve'] = med(lambda i: twin.solve(cmds[i % 9], starts[i % 9]))

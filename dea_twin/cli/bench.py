@@ -310,8 +310,8 @@ certificate re-checks the answer, including the antisymmetric modes the pin cann
   chord step with its factor, one evaluation of first order instead of a Newton step),
   each step one evaluation (~0.7 us: the element loop unrolled at compile time) and one
   banded factorisation (~1 us), plus the certificate's at the answer; the rest is
-  calling the compiled loop (19 arguments: the per-taxel constants and the work arrays
-  in one array each) and building the SolveResult.
+  calling the compiled loop (9 arguments: the scene's constants in one array, built
+  once, and the work arrays in another) and building the SolveResult.
   scipy's hybr needs ~8-15 function evaluations, one dense Jacobian and MINPACK's
   O(n^2) updates. How the target is read: the peer is hybr with the analytic Jacobian
   as a user writes it, on the project's numpy energy (the issue expects a compiled

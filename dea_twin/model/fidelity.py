@@ -81,12 +81,14 @@ if tuple(f.name for f in dataclasses.fields(SolveResult)) != _RESULT_FIELDS:
 
 class _Model(Scaling):
     """The Scaling of one geometry, with what the fast path proves about it once: the
-    gravity-shift bound and the scene's part of the mirror pins."""
+    gravity-shift bound and the scene's part of the mirror pins; and the constants of the
+    compiled command solve (kernels.command_constants)."""
 
     def __init__(self, energy: Energy):
         super().__init__(energy)
         self.gravity_shift: float | None = None   # |H^-1 f|_inf at the reference, L_ref units
         self.mirror_pins: np.ndarray | None = None
+        self.command_constants: np.ndarray | None = None   # of solve_command, once
 
 
 _MODELS: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
@@ -147,8 +149,11 @@ def solve_command(system, activation: np.ndarray, voltage: np.ndarray | None, q0
     if a.shape != (scene.n,):
         system.energy(activation, voltage)        # raises ValueError
     m = _model(t.geometry, t)
-    fast = kernels.newton_solve_command(t, a, scene.activation_drop, q0, m.s, m.energy,
-                                        m.norm_scale, tol, max_iter, max_step)
+    c = m.command_constants
+    if c is None:
+        c = m.command_constants = kernels.command_constants(t, m.s, m.energy, m.norm_scale,
+                                                            scene.activation_drop)
+    fast = kernels.newton_solve_command(c, a, q0, tol, max_iter, max_step)
     if fast[0] == kernels.SOFTENED_AWAY:
         system.energy(activation, voltage)        # raises PullInError, named
     return _fast_result(fast, m, t0, lambda: system.energy(activation, voltage), q0, tol,

@@ -167,26 +167,37 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     return _newton_answer(status, q, HzT, out)
 
 
-def newton_solve_command(template, activation: np.ndarray, drop: float, q0: np.ndarray,
-                         s: np.ndarray, e_ref: float, norm_scale: float, tol: float,
-                         max_iter: int, max_step: float):
+def command_constants(template, s: np.ndarray, e_ref: float, norm_scale: float,
+                      drop: float) -> np.ndarray:
+    """Everything :func:`newton_solve_command` takes that is fixed for a scene, in one array
+    (numba's dispatch costs ~0.05 us per argument: 18 were half the dispatch of a warm
+    N = 3 update): ``template``'s per-taxel constants T (N, 11) (see Packed) and stiffness
+    table (N, 5), then s (n,), the gravity gradient (n,), the right clamp (2,), and drop,
+    e_ref, norm_scale, has_frame, has_gravity (1 or 0). Build it once per scene."""
+    p = template.packed()
+    return np.concatenate((p.T.ravel(), np.ascontiguousarray(template.k, dtype=float).ravel(),
+                           s, p.gg, p.clamp, [drop, e_ref, norm_scale, float(p.has_frame),
+                                              float(p.has_gravity)]))
+
+
+def newton_solve_command(constants: np.ndarray, activation: np.ndarray, q0: np.ndarray,
+                         tol: float, max_iter: int, max_step: float):
     """:func:`newton_solve` for the energy of a command (the warm update's path), its
-    stiffness table made in the same compiled call, in a work array: ``template``'s (the
+    stiffness table made in the same compiled call, in a work array: the template's (the
     energy at zero activation, whose DE columns are the k_DE,i) with the DE columns
     softened by the activations (N,), k_DE,i (1 - drop a_i) (:func:`soften`, MODEL.md
-    section 4). The energy solved is that of System.energy for the command.
+    section 4): the energy of System.energy for the command. constants: of
+    :func:`command_constants`; activation: (N,) of its N taxels.
 
     Returns newton_solve's tuple; status SOFTENED_AWAY, with nothing solved, when some
     drop a_i >= 1 (or is NaN).
     """
-    p = template.packed()
-    q0 = np.asarray(q0, dtype=float)
-    q = np.empty(p.n)
-    HzT = np.empty((p.n, 11))
-    work, out = _work(p.n)
-    status = _newton_command(activation, drop, template.k, q0, q, p.T, s, p.gg, p.clamp,
-                             e_ref, norm_scale, tol, max_iter, max_step, p.has_frame,
-                             p.has_gravity, work, HzT)
+    n = 9 * activation.shape[0] - 2
+    q = np.empty(n)
+    HzT = np.empty((n, 11))
+    work, out = _work(n)
+    status = _newton_command(activation, constants, np.asarray(q0, dtype=float), q, tol,
+                             max_iter, max_step, work, HzT)
     return _newton_answer(status, q, HzT, out)
 
 
@@ -955,13 +966,23 @@ def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_i
 
 
 @_jit
-def _newton_command(a, drop, k0, q0, q, T, s, gg, clamp, e_ref, norm_scale, tol, max_iter,
-                    max_step, has_frame, has_gravity, work, Hz):
-    """k = k0 with its DE columns softened by the activations a (:func:`soften`, from
-    k0's own DE column), in the tail of ``work`` (see _work), then :func:`_newton_short`
-    with it (no pins); -2 (SOFTENED_AWAY) without a solve when some drop a_i >= 1."""
+def _newton_command(a, C, q0, q, tol, max_iter, max_step, work, Hz):
+    """k = the template's stiffness table with its DE columns softened by the activations
+    a (:func:`soften`, from the table's own DE column), in the tail of ``work`` (see
+    _work), then :func:`_newton_short` with it (no pins); C: of :func:`command_constants`.
+    -2 (SOFTENED_AWAY) without a solve when some drop a_i >= 1."""
+    N = a.shape[0]
     n = q.shape[0]
-    k = work[29 * n + 7:29 * n + 7 + k0.size].reshape(k0.shape)
+    T = C[:11 * N].reshape((N, 11))
+    k0 = C[11 * N:16 * N].reshape((N, 5))
+    o = 16 * N
+    s = C[o:o + n]
+    gg = C[o + n:o + 2 * n]
+    clamp = C[o + 2 * n:o + 2 * n + 2]
+    o += 2 * n + 2
+    drop, e_ref, norm_scale = C[o], C[o + 1], C[o + 2]
+    has_frame, has_gravity = C[o + 3] != 0.0, C[o + 4] != 0.0
+    k = work[29 * n + 7:29 * n + 7 + 5 * N].reshape((N, 5))
     k[:, :] = k0
     if not _soften(k, k0[:, 1], drop, a) < 1.0:
         return -2

@@ -226,20 +226,21 @@ class Twin:
         so it calls this and not ``update`` (no second validation).
         """
         a, v = activation, voltage
-        new = self.solve(a, self.state.q, voltage=v)
-        if (not new.ok and new.status in SOLVER_FAILURES
-                and self.state is not self.reference):
+        old = self.state
+        new = self.solve(a, old.q, v)
+        ok = new.result.ok
+        if not ok and new.status in SOLVER_FAILURES and old is not self.reference:
             # Second try from the reference, which is also on the physical branch.
             # (Not for a state that is unverified by design, e.g. fidelity 'linear'.)
-            retry = self.solve(a, self.reference.q, voltage=v)
+            retry = self.solve(a, self.reference.q, v)
             if retry.ok:
-                new = retry
-        a_old = self.state.activation
+                new, ok = retry, True
+        a_old = old.activation
 
         def path(t: float, q: np.ndarray) -> State:
             return self.solve(a_old + t * (a - a_old), q, voltage=v if t >= 1 else None)
 
-        if new.ok:
+        if ok:
             def cause() -> str:
                 return (f'activation {np.round(a, 6).tolist()}' if v is None
                         else f'voltage {np.round(v, 3).tolist()}')
@@ -350,7 +351,7 @@ class Twin:
         """Validate a command; returns (activation (N,), voltage (N,) or None)."""
         if (activation is None) == (voltage is None):
             raise CommandError('give exactly one of activation= or voltage=')
-        s = self.scene
+        s = self.system.scene
         if voltage is not None:
             v, a, a_max = voltage_command(voltage, s)
         else:
