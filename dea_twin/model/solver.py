@@ -53,7 +53,6 @@ iteration costs O(N) time and memory.
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 import time
 from dataclasses import dataclass, field
@@ -126,36 +125,6 @@ class SolveResult:
         if self.hessian is None:
             return float('nan')
         return lowest_eigenvalue(self.hessian) * self.stiffness_scale
-
-
-
-def quick_constructor(cls):
-    """make(values) = cls(**values) for the warm update's path, at half the cost or less:
-    the instance dictionary filled at once, defaults first (a dataclass's __init__ sets
-    field after field, a frozen one each through object.__setattr__). values: a dict of
-    field names to values. Unless the filled dictionary has exactly one entry per field
-    (a missing field or an unknown name), and always when a field has a default factory
-    or ``cls`` a __post_init__, it calls cls(**values): so a field added to ``cls``
-    without a default is never left unset (cls(...) raises), nor a check skipped."""
-    fields = dataclasses.fields(cls)
-    defaults = {f.name: f.default for f in fields if f.default is not dataclasses.MISSING}
-    size = len(fields)
-    plain = not hasattr(cls, '__post_init__') and all(
-        f.default_factory is dataclasses.MISSING for f in fields)
-    new = object.__new__
-
-    def make(values: dict):
-        if plain:
-            obj = new(cls)
-            d = obj.__dict__
-            d.update(defaults)
-            d.update(values)
-            if len(d) == size:
-                return obj
-        return cls(**values)
-
-    make.__doc__ = f'{cls.__name__}(**values), quickly (solver.quick_constructor).'
-    return make
 
 
 def lowest_eigenvalue(band: np.ndarray) -> float:

@@ -5,7 +5,10 @@ trust radius, fidelity level, positive-definiteness floor); :class:`StaticSolver
 advances a :class:`~dea_twin.model.system.System` to a minimum of one of its
 energies. :class:`~dea_twin.model.twin.Twin` owns one of each, and every static path
 (the reference state, commands, reconfigure and its re-walks, the node, the bench)
-calls :meth:`StaticSolver.solve`; the fidelity levels behind it are in
+calls :meth:`StaticSolver.solve`, or, for the energy of a command,
+:meth:`StaticSolver.solve_command` (the same solve; at fidelity 'full' the command's
+energy is made inside the compiled call, the warm update's path: no Energy object is
+built unless the trust region takes over); the fidelity levels behind them are in
 :mod:`dea_twin.model.fidelity`.
 """
 

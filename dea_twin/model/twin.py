@@ -30,7 +30,7 @@ from .geometry import BLOCK, Q_GY, Q_TH, Geometry, Points
 from .kernels import largest_move
 from .scene import Scene
 from .sensing import capacitance
-from .solver import SolveResult, quick_constructor
+from .solver import SolveResult
 from .static import SolveOptions, StaticSolver
 from .status import FAILURES as SOLVER_FAILURES, Status
 from .system import System
@@ -158,9 +158,34 @@ class State:
     solve_time = property(lambda self: self.result.solve_time)
 
 
-# State(**values) for the warm update's path (solver.quick_constructor: half the cost of
-# the frozen dataclass's __init__).
-_new_state = quick_constructor(State)
+def _state_maker() -> Callable[[dict], State]:
+    """new_state(values) = State(**values) for the warm update's path, at less than half
+    the cost: the frozen dataclass's __init__ sets each field through
+    object.__setattr__; here the instance dictionary is filled at once, defaults first.
+    values: field name -> value. State(**values) is called instead when the filled
+    dictionary does not have exactly one entry per field (a field missing or a name
+    unknown: State(...) raises), and always when a field has a default factory or State
+    a __post_init__; so a field added to State is never left unset."""
+    fields = dataclasses.fields(State)
+    defaults = {f.name: f.default for f in fields if f.default is not dataclasses.MISSING}
+    size = len(fields)
+    plain = not hasattr(State, '__post_init__') and all(
+        f.default_factory is dataclasses.MISSING for f in fields)
+
+    def new_state(values: dict) -> State:
+        if plain:
+            st = object.__new__(State)
+            d = st.__dict__
+            d.update(defaults)
+            d.update(values)
+            if len(d) == size:
+                return st
+        return State(**values)
+
+    return new_state
+
+
+_new_state = _state_maker()
 
 
 class Twin:
