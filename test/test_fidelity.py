@@ -197,9 +197,12 @@ def test_mirror_pin_only_from_the_symmetric_branch_and_on_the_compiled_path():
 
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba is not installed')
 def test_warm_update_makes_its_energy_once_in_the_compiled_call(monkeypatch):
-    """The warm update's hot path: one compiled call (the stiffness table of the command
-    and the Newton steps), no Energy built in Python (System.energy is not called), and
-    the same state, bitwise, as solve_full of the Energy that System.energy builds."""
+    """The warm update's hot path: one compiled call (the stiffness table of the command,
+    the Newton steps and the move from the start), no Energy built in Python
+    (System.energy is not called), the move not measured again (Twin._adopt's
+    largest_move is not called), and the same state, bitwise, as solve_full of the
+    Energy that System.energy builds."""
+    import dea_twin.model.twin as twin_module
     from dea_twin.model.system import System
     twin = Twin(load_scene(None, de_stiffness=[1.9e4, 2.1e4, 2.0e4], activation_drop=0.3))
     q0 = twin.state.q.copy()
@@ -208,8 +211,13 @@ def test_warm_update_makes_its_energy_once_in_the_compiled_call(monkeypatch):
     m = fidelity._model(twin.geometry, energy)
     o = twin.options
     plain = fidelity.solve_full(energy, q0, tol=o.tol, max_iter=o.max_iter, max_step=o.max_step)
-    calls = {'energy': 0, 'compiled': 0}
+    calls = {'energy': 0, 'compiled': 0, 'move': 0}
     real_energy, real_compiled = System.energy, kernels.newton_solve_command
+    real_move = twin_module.largest_move
+
+    def counted_move(*args):
+        calls['move'] += 1
+        return real_move(*args)
 
     def counted_energy(self, *args, **kw):
         calls['energy'] += 1
@@ -221,8 +229,11 @@ def test_warm_update_makes_its_energy_once_in_the_compiled_call(monkeypatch):
 
     monkeypatch.setattr(System, 'energy', counted_energy)
     monkeypatch.setattr(kernels, 'newton_solve_command', counted_compiled)
+    monkeypatch.setattr(twin_module, 'largest_move', counted_move)
     s = twin.update(activation=a)
-    assert calls == {'energy': 0, 'compiled': 1}
+    assert calls == {'energy': 0, 'compiled': 1, 'move': 0}
+    arc = twin._move_scale[0]
+    assert_allclose(s.result.moved, real_move(s.q, q0, arc), rtol=1e-12)
     assert s.ok and s.result.error_estimate <= o.tol * m.length
     assert np.array_equal(s.q, plain.x) and np.array_equal(s.result.hessian, plain.hessian)
     assert (s.iterations, s.result.evaluations) == (plain.iterations, plain.evaluations)

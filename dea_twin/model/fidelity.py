@@ -139,20 +139,20 @@ def solve_command(system, activation: np.ndarray, voltage: np.ndarray | None, q0
     trust-region fallback needs one. The same answer, certificate and errors
     (PullInError where s a_i >= 1) as solve_full of that energy.
     """
+    t0 = time.perf_counter()
     t = system.template
-    if kernels.backend() != 'numba' or not kernels.supports(t):
+    m = _model(t.geometry, t)
+    c = m.command_constants               # built once the kernel is known to cover t
+    if kernels.backend() != 'numba' or c is None and not kernels.supports(t):
         return solve_full(system.energy(activation, voltage), q0, tol=tol, max_iter=max_iter,
                           max_step=max_step)
-    t0 = time.perf_counter()
     scene = system.scene
-    a = np.asarray(activation, dtype=float)
-    if a.shape != (scene.n,):
-        system.energy(activation, voltage)        # raises ValueError
-    m = _model(t.geometry, t)
-    c = m.command_constants
     if c is None:
         c = m.command_constants = kernels.command_constants(t, m.s, m.energy, m.norm_scale,
                                                             scene.activation_drop)
+    a = np.asarray(activation, dtype=float)
+    if a.shape != (scene.n,):
+        system.energy(activation, voltage)        # raises ValueError
     fast = kernels.newton_solve_command(c, a, q0, tol, max_iter, max_step)
     if fast[0] == kernels.SOFTENED_AWAY:
         system.energy(activation, voltage)        # raises PullInError, named
