@@ -5,7 +5,10 @@ trust radius, fidelity level, positive-definiteness floor); :class:`StaticSolver
 advances a :class:`~dea_twin.model.system.System` to a minimum of one of its
 energies. :class:`~dea_twin.model.twin.Twin` owns one of each, and every static path
 (the reference state, commands, reconfigure and its re-walks, the node, the bench)
-calls :meth:`StaticSolver.solve`; the fidelity levels behind it are in
+calls :meth:`StaticSolver.solve`, or, for the energy of a command,
+:meth:`StaticSolver.solve_command` (the same solve; at fidelity 'full' the command's
+energy is made inside the compiled call, the warm update's path: no Energy object is
+built unless the trust region takes over); the fidelity levels behind them are in
 :mod:`dea_twin.model.fidelity`.
 """
 
@@ -89,3 +92,16 @@ class StaticSolver:
         # fidelity's module docstring: the pin saves nothing there).
         pins = fidelity.mirror_pins(energy) if not finish else fidelity.NO_PINS
         return fidelity.solve_reduced(energy, q0, finish=finish, pins=pins, **kw)
+
+    def solve_command(self, system: System, activation: np.ndarray, voltage: np.ndarray | None,
+                      q0: np.ndarray, options: SolveOptions,
+                      reference_q: np.ndarray | None = None) -> SolveResult:
+        """:meth:`solve` of the energy of a command, system.energy(activation, voltage) (N,)
+        (voltage [V] or None: named in a pull-in error): the warm update's path. At
+        fidelity 'full' the energy is made inside the compiled solve
+        (:func:`dea_twin.model.fidelity.solve_command`); the same answer either way."""
+        o = options
+        if o.fidelity == 'full' and o.pivot_floor == PIVOT_FLOOR:
+            return fidelity.solve_command(system, activation, voltage, q0, tol=o.tol,
+                                          max_iter=o.max_iter, max_step=o.max_step)
+        return self.solve(system, system.energy(activation, voltage), q0, o, reference_q)

@@ -158,38 +158,34 @@ class State:
     solve_time = property(lambda self: self.result.solve_time)
 
 
-def _state_defaults() -> tuple[dict, frozenset] | None:
-    """(the defaults of State's fields, the names of those without one), or None when a
-    field has a default factory or State has a __post_init__ (then only State(...) will do)."""
-    if hasattr(State, '__post_init__'):
-        return None
-    defaults, required = {}, set()
-    for f in dataclasses.fields(State):
-        if f.default_factory is not dataclasses.MISSING:
-            return None
-        if f.default is dataclasses.MISSING:
-            required.add(f.name)
-        else:
-            defaults[f.name] = f.default
-    return defaults, frozenset(required)
+def _state_maker() -> Callable[[dict], State]:
+    """new_state(values) = State(**values) for the warm update's path, at less than half
+    the cost: the frozen dataclass's __init__ sets each field through
+    object.__setattr__; here the instance dictionary is filled at once, defaults first.
+    values: field name -> value. State(**values) is called instead when the filled
+    dictionary does not have exactly one entry per field (a field missing or a name
+    unknown: State(...) raises), and always when a field has a default factory or State
+    a __post_init__; so a field added to State is never left unset."""
+    fields = dataclasses.fields(State)
+    defaults = {f.name: f.default for f in fields if f.default is not dataclasses.MISSING}
+    size = len(fields)
+    plain = not hasattr(State, '__post_init__') and all(
+        f.default_factory is dataclasses.MISSING for f in fields)
 
-
-_STATE_FIELDS = _state_defaults()
-
-
-def _new_state(**values) -> State:
-    """State(**values) for the warm update's path, at half the cost: the frozen dataclass's
-    __init__ sets each field through object.__setattr__; here the instance dictionary is
-    filled at once, defaults first. Falls back to State(...) unless ``values`` names
-    exactly the required fields (plus any others), so a field added to State is never
-    left unset."""
-    if _STATE_FIELDS is None or not _STATE_FIELDS[1] <= values.keys():
+    def new_state(values: dict) -> State:
+        if plain:
+            st = object.__new__(State)
+            d = st.__dict__
+            d.update(defaults)
+            d.update(values)
+            if len(d) == size:
+                return st
         return State(**values)
-    st = object.__new__(State)
-    d = st.__dict__
-    d.update(_STATE_FIELDS[0])
-    d.update(values)
-    return st
+
+    return new_state
+
+
+_new_state = _state_maker()
 
 
 class Twin:
@@ -255,20 +251,21 @@ class Twin:
         so it calls this and not ``update`` (no second validation).
         """
         a, v = activation, voltage
-        new = self.solve(a, self.state.q, voltage=v)
-        if (not new.ok and new.status in SOLVER_FAILURES
-                and self.state is not self.reference):
+        old = self.state
+        new = self.solve(a, old.q, v)
+        ok = new.result.ok
+        if not ok and new.status in SOLVER_FAILURES and old is not self.reference:
             # Second try from the reference, which is also on the physical branch.
             # (Not for a state that is unverified by design, e.g. fidelity 'linear'.)
-            retry = self.solve(a, self.reference.q, voltage=v)
+            retry = self.solve(a, self.reference.q, v)
             if retry.ok:
-                new = retry
-        a_old = self.state.activation
+                new, ok = retry, True
+        a_old = old.activation
 
         def path(t: float, q: np.ndarray) -> State:
             return self.solve(a_old + t * (a - a_old), q, voltage=v if t >= 1 else None)
 
-        if new.ok:
+        if ok:
             def cause() -> str:
                 return (f'activation {np.round(a, 6).tolist()}' if v is None
                         else f'voltage {np.round(v, 3).tolist()}')
@@ -336,7 +333,9 @@ class Twin:
         old = self.state
         r = new.result
         arc, floor = self._move_scale
-        moved = largest_move(new.q, old.q, arc)     # rotations as the arc r theta
+        # The largest move, rotations as the arc r theta: the solve's own measure when it
+        # started from old.q (the compiled path has it), else measured here.
+        moved = r.moved if r.start is old.q else largest_move(new.q, old.q, arc)
         suspicious = r.indefinite_steps or moved > WALK_RATIO * r.first_correction + floor
         walk = self._walk(old, path) if suspicious else None
         snapped = False
@@ -377,7 +376,7 @@ class Twin:
         """Validate a command; returns (activation (N,), voltage (N,) or None)."""
         if (activation is None) == (voltage is None):
             raise CommandError('give exactly one of activation= or voltage=')
-        s = self.scene
+        s = self.system.scene
         if voltage is not None:
             v, a, a_max = voltage_command(voltage, s)
         else:
@@ -397,12 +396,11 @@ class Twin:
         """
         system = system or self.system
         a = np.asarray(activation, dtype=float)
-        energy = system.energy(a, voltage)
         reference = getattr(self, 'reference', None)
-        result = self.solver.solve(system, energy, q0, options or self.options,
-                                   reference_q=None if reference is None or system is not
-                                   self.system else reference.q)
-        return self._state(result, a, voltage, system)
+        result = self.solver.solve_command(system, a, voltage, q0, options or self.options,
+                                           reference_q=None if reference is None or system
+                                           is not self.system else reference.q)
+        return self._state(result, a, voltage, system, reference)
 
     def reset(self) -> State:
         """Back to the reference state (c): at rest, relaxed, uncharged, at the current
@@ -496,7 +494,7 @@ class Twin:
             if np.any(np.abs(th) > np.pi):
                 x = result.x.copy()
                 x[Q_TH::BLOCK] = wrap_angle(th)
-                result = dataclasses.replace(result, x=x)
+                result = dataclasses.replace(result, x=x, start=None)   # its move is void
         if not result.ok:
             raise EquilibriumError(f'reference state (c) not solved: {result.message} '
                                    f'(after {result.iterations} iterations, residual '
@@ -586,15 +584,16 @@ class Twin:
                 break
         return result
 
-    def _state(self, result: SolveResult, activation, voltage, system: System) -> State:
-        """A State from a solve, at the current simulated time; strokes are measured from the
-        reference (c)."""
-        reference = getattr(self, 'reference', None)
+    def _state(self, result: SolveResult, activation, voltage, system: System,
+               reference: State | None) -> State:
+        """A State from a solve, at the current simulated time; strokes are measured from
+        ``reference`` (the reference state (c); None while it is being solved)."""
         now = getattr(self, 'state', None)
-        return _new_state(q=result.x, activation=activation, voltage=voltage, result=result,
-                          geometry=system.geometry, t=0.0 if now is None else now.t,
-                          reference_y=(reference.reference_y if reference is not None
-                                       else result.x[Q_GY::BLOCK].copy()))
+        return _new_state({'q': result.x, 'activation': activation, 'voltage': voltage,
+                           'result': result, 'geometry': system.geometry,
+                           't': 0.0 if now is None else now.t,
+                           'reference_y': (reference.reference_y if reference is not None
+                                           else result.x[Q_GY::BLOCK].copy())})
 
     # -- the time response (MODEL.md 10; dea_twin/model/response.py) -------------------
     def simulate(self, t, voltage=None, activation=None, rtol: float | None = None):
