@@ -1,5 +1,6 @@
 """The pure physics core of dea_twin: numpy and scipy only, never rclpy."""
 
+from . import jitcache  # noqa: F401  (first: the compiled kernels' cache directory)
 from .errors import CommandError, DeaTwinError, EquilibriumError, PullInError, SceneError
 from .scene import KEYS, Scene, load_scene
 from .response import Modes, Trajectory
