@@ -391,9 +391,10 @@ def _fastest_scipy(records: list[dict], error: float):
 def _scipy_at(records: list[dict], error: float):
     """scipy's wall time at exactly ``error``: per method, its work-precision curve
     interpolated log-log between the two runs that bracket the error (a method whose
-    runs do not bracket it is left out); the fastest method. (wall [s], method) or
-    (None, None)."""
-    best = (None, None)
+    runs do not bracket it is left out), and any run at an error no larger (it bounds
+    the cost of that error from above); the fastest. (wall [s], method) or (None, None)."""
+    t_run, run = _fastest_scipy(records, error)
+    best = (None, None) if run is None else (t_run, run['method'])
     for method in SCIPY:
         pts = sorted((r['error'], r['wall_s']) for r in records
                      if r['method'] == method and r['ok'] and r['error'] > 0)
@@ -409,10 +410,10 @@ def _scipy_at(records: list[dict], error: float):
 
 def equal_error_ratios(records: list[dict], scheme: str = DEFAULT_SCHEME) -> list[dict]:
     """Per point of ``scheme``: the ratio of wall times (scipy / ours) at equal error, two
-    ways: against scipy's curves interpolated to our error (:func:`_scipy_at`; 'ratio',
-    None where no scipy method brackets it) and against the fastest scipy run at an
-    error no larger ('ratio_run', which favours us where the next scipy run is much more
-    accurate than we are)."""
+    ways: against scipy's cost of our error (:func:`_scipy_at`: its curves interpolated
+    to our error, or a faster run at an error no larger; 'ratio') and against the
+    fastest scipy run at an error no larger ('ratio_run', which favours us where the
+    next scipy run is much more accurate than we are)."""
     out = []
     for r in records:
         if r.get('scheme') != scheme or not r['ok']:
@@ -443,14 +444,14 @@ def targets(rec: dict, default_rtol: float) -> list[dict]:
     if at and at[0]['ratio'] is not None:
         a = at[0]
         out.append({'target': '>= 20x faster than the fastest scipy integrator at equal error '
-                              '(the default rtol; scipy interpolated to our error)',
+                              '(the default rtol; scipy at our error: its curves interpolated)',
                     'measured': f"{a['ratio']:.1f}x at rtol {default_rtol:g} (error "
                                 f"{a['error']:.1e}: {a['wall_s'] * 1e3:.2f} ms against "
                                 f"{a['scipy_interpolated']} "
                                 f"{a['scipy_interpolated_wall_s'] * 1e3:.1f} ms; against its "
                                 f"nearest more accurate run, {a['scipy']}: "
                                 f"{a['ratio_run']:.1f}x); {min(have):.1f}x .. {max(have):.1f}x "
-                                'over the rtol points scipy brackets',
+                                'over the rtol points',
                     'met': bool(a['ratio'] >= 20)})
     rows = sorted((r for r in rec['real_time_factor'] if r['taxels'] == 100),
                   key=lambda r: -r['simulated_s'])
@@ -502,10 +503,11 @@ def markdown(rec: dict, default_rtol: float) -> str:
         s.append(f"| {r['method']} | {r['rtol']:g} | {r['error']:.2e} | {r['wall_s'] * 1e3:.3g} | "
                  f"{r['steps'] if ours else r['f_evaluations']} | "
                  f"{r['newton'] if ours else r['jacobians']} |")
-    s.append('\nAt equal error: our point against the work-precision curves of scipy interpolated '
-             'log-log to our error (the fastest method whose runs bracket it), and against '
-             'the fastest scipy run whose error is no larger (that run is more accurate than '
-             'ours, so this ratio favours us):\n')
+    s.append('\nAt equal error: our point against what our error costs scipy (its '
+             'work-precision curves interpolated log-log to our error, or a run at an error '
+             'no larger where that is faster; the fastest method), and against the fastest '
+             'scipy run whose error is no larger (that run is more accurate than ours, so '
+             'this ratio favours us):\n')
     s.append(f'| rtol | error | {OUR_SCHEMES[DEFAULT_SCHEME]} [ms] | scipy at that error '
              '[ms] | ratio | fastest scipy run at <= that error | [ms] | ratio |')
     s.append('|---:|---:|---:|---|---:|---|---:|---:|')
