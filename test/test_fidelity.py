@@ -257,9 +257,9 @@ def test_command_solve_refuses_like_system_energy():
 
 
 @pytest.mark.parametrize('tol', [1e-10, 1e-12])
-def test_long_warm_step_with_a_chord_step_is_the_reference_minimum(tol):
+def test_long_warm_step_is_the_reference_minimum(tol):
     """A full activation of the middle taxel from state (c), the compiled path's longest
-    warm step (it takes a chord step: see kernels' module docstring): a verified minimum
+    warm step: a verified minimum
     within tol of the trust-region solver's answer to 1e-14 on the numpy backend."""
     twin = Twin(load_scene(None, solver_tolerance=tol))
     a = np.array(A2)

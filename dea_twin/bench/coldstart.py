@@ -113,8 +113,7 @@ def update_parts(repeats: int = 3000) -> dict:
     compiled solve, the fidelity dispatch, the SolveResult); 'Twin.solve': the seam and
     the State; 'adopt': the bookkeeping after a verified solve. The commands cycle
     through nine activations of the middle taxel, so every call moves the state.
-    'iterations' and 'evaluations' are the compiled solve's for one of the moves
-    (iterations count its chord steps too, evaluations its first-order ones).
+    'iterations' and 'evaluations' are the compiled solve's for one of the moves.
     """
     from ..model import fidelity, kernels
     from ..model.scene import load_scene
@@ -249,5 +248,5 @@ def markdown(record: dict) -> str:
         if k not in ('iterations', 'evaluations'):
             s.append(f'| {k} | {v:.2f} |')
     s.append(f"\nIterations of the compiled solve per small move: {parts['iterations']} "
-             f"(Newton and chord steps), {parts.get('evaluations', 'n/a')} evaluations.\n")
+             f"(Newton steps), {parts.get('evaluations', 'n/a')} evaluations.\n")
     return '\n'.join(s) + '\n'

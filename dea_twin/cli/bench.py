@@ -306,10 +306,10 @@ certificate re-checks the answer, including the antisymmetric modes the pin cann
   reciprocal pivots, the band factorised in place and the forward solve fused into it;
   ~2x faster than LAPACK `dpbtrf` on the (11, n) layout here, scaling included).
 * N = 3 (n = 25): the compiled solve is ~10 us: the warm start takes 1-3 Newton
-  steps (tol 1e-4: 1; 1e-8: 2; 1e-10: 3; a step longer than tol^(1/4) is followed by a
-  chord step with its factor, one evaluation of first order instead of a Newton step),
-  each step one evaluation (~0.7 us: the element loop unrolled at compile time) and one
-  banded factorisation (~1 us), plus the certificate's at the answer; the rest is
+  steps (tol 1e-4: 1; 1e-8: 2; 1e-10: 3; a chord step after a long one was measured
+  and dropped, kernels' module docstring), each step one evaluation (~0.7 us: the
+  element loop unrolled at compile time) and one banded factorisation (~1 us), plus
+  the certificate's at the answer; the rest is
   calling the compiled loop (9 arguments: the scene's constants in one array, built
   once, and the work arrays in another) and building the SolveResult.
   scipy's hybr needs ~8-15 function evaluations, one dense Jacobian and MINPACK's

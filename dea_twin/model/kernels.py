@@ -24,22 +24,12 @@ rounding level, the iteration limit. The caller then runs
 :func:`dea_twin.model.solver.minimize`; so the fast path never changes *which*
 states are reported as verified, only how fast the easy ones are found.
 
-A long Newton step is followed by one chord step (Shamanskii's variant of Newton's
-method): the point it reaches is evaluated to first order only (V and the gradient,
-no Hessian), the step from there is solved with the factor already at hand, and the
-full evaluation and a new factor follow at the chord step's end. Which steps: those
-whose Newton correction pn (units of L_ref) has pn^4 > tol. Newton's error goes as
-e -> C e^2; with C about 1 such a start needs two more Newton steps after this one,
-and the chord step, which shrinks the error by a factor that falls with the step just
-taken (~0.1 on the nominal scene after a 2e-2 step), saves one of them at the cost of
-an evaluation of order 1 and two triangular solves (a factorisation and a Hessian
-fewer). A shorter step's next Newton correction is already near tol, and a chord step
-would only add an evaluation. Measured at N = 3, the middle taxel fully activated from
-state (c) (Newton corrections 2e-2, 2e-5, 6e-10, 5e-16: four full evaluations and
-factorisations): 2e-2, the chord step, 2e-6, 1e-12 (three and one of order 1); a small
-move (first correction 2e-3) takes none. The chord step is judged as a Newton step is
-(:func:`_accepted`); one that fails is dropped and Newton goes on from the point
-before it. The returned point has the same certificate either way.
+A chord step after a long Newton step (Shamanskii's variant: the next step solved
+with the factor at hand, no Hessian) was measured and dropped: at N = 3 it saved one
+factorisation of four on the longest warm step (~1.5 us of a 17 us update), but at
+N = 1000 the Newton steps after it converged linearly (corrections 1.4e-6 then 8e-7
+where Newton alone goes 5e-5, 1e-7, 4e-13) and some updates fell back to the trust
+region: the median update took 2.3x as long.
 """
 
 from __future__ import annotations
@@ -672,8 +662,7 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
     # Hz: (n, 11) transposed scaled band, filled at the returned point. g .. b_try: work
     # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read. The band
     # is factorised in place (a smaller working set than a separate factor). pins: indices
-    # of coordinates held at their q0 values (see _pin). A Newton correction pn with
-    # pn^4 > tol is followed by a chord step with its factor (see the module docstring).
+    # of coordinates held at their q0 values (see _pin).
     n = q.shape[0]
     V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
     evaluations = 1
@@ -711,12 +700,11 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         if iterations >= max_iter or norm_scale * np.sqrt(p2) > max_step:
             break
         iterations += 1
-        chord = pn * pn * pn * pn > tol and iterations < max_iter
         for j in range(n):
             dq[j] = s[j] * p[j]
         _arc_step(q, dq, Hb, q_try)
-        V_try = _evaluate(q_try, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
-                          1 if chord else 2, g_try, b_try)
+        V_try = _evaluate(q_try, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
+                          g_try, b_try)
         evaluations += 1
         for t in range(pins.shape[0]):
             g_try[pins[t]] = 0.0
@@ -725,37 +713,7 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         q[:] = q_try
         g, g_try = g_try, g
         V = V_try
-        if not chord:
-            band, b_try = b_try, band
-            continue
-        # The chord step: the factor of the last point (in band), the gradient here.
-        iterations += 1
-        gmax = 0.0
-        p2 = 0.0
-        for j in range(n):
-            gz[j] = g[j] * s[j] / e_ref
-            p[j] = -gz[j]
-            gmax = max(gmax, abs(gz[j]))
-        _cho_solve(band, dinv, p)
-        for j in range(n):
-            p2 += p[j] * p[j]
-            dq[j] = s[j] * p[j]
-        _arc_step(q, dq, Hb, q_try)
-        V_try = _evaluate(q_try, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
-                          g_try, b_try)
-        evaluations += 1
-        for t in range(pins.shape[0]):
-            g_try[pins[t]] = 0.0
-        if (norm_scale * np.sqrt(p2) <= max_step
-                and _accepted(V, V_try, gz, p, g_try, s, e_ref, gmax)):
-            q[:] = q_try
-            g, g_try = g_try, g
-            band, b_try = b_try, band
-            V = V_try
-        else:                                      # Newton goes on from the last point
-            V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
-                          g, band)
-            evaluations += 1
+        band, b_try = b_try, band
     if status != 0:     # converged: gz and Hz are those at q; else band may be factorised
         if np.isfinite(V):
             _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
