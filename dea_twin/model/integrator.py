@@ -28,7 +28,7 @@ r theta at 1, the membrane's points at ``MEMBRANE_WEIGHT``), on the branch elong
 and on the charges: the step is accepted when that error is below ``rtol`` times the
 stroke scale (and the charge scale) of the call. On the strokes alone (the first
 version) the errors of theta and G_x, never checked, came back into the strokes: the
-global error of a ringing response was some 50 rtol; now it is about rtol
+global error of a ringing response was tens of times rtol; now it is about rtol
 (docs/DYNAMICS.md).
 
 **One implicit stage.** With psi the known part of a stage (y = psi + c y'), the branch
