@@ -83,12 +83,16 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     assert values()['dynamics'] == 'inertial'
     at_rest = joints[-1]
     assert max(abs(x) for x in at_rest.position) < 1e-12     # the reference, held at rest
-    slope = clock_slope(probe, clock, 0.5)
+    window = 1.0
+    slope = clock_slope(probe, clock, window)
     if factor == 0:
         # as fast as it can: faster than real time at 0.1 ms only in batches of steps
         assert slope > 1.0 and float(values()['real_time_factor']) > 1.0, slope
     else:
-        assert 0.3 * factor < slope < 1.1 * factor, slope
+        # a node that was late (at its start, on a loaded machine) catches up at most
+        # MAX_DEBT of simulated time, by design, and may do so inside the window
+        from dea_twin.ros.timing import MAX_DEBT
+        assert 0.3 * factor < slope < 1.1 * factor + MAX_DEBT / window, slope
 
     voltage.publish(Float64MultiArray(data=COMMAND))
     probe.wait_for(lambda: values()['command_time'] != '', timeout=10, what='the command held')
