@@ -125,8 +125,13 @@ class TwinNode(Node):
         self._twin.solve(self._twin.state.activation, self._twin.state.q)
         if scene.dynamics != 'static':
             # Likewise the time stepper's kernels (a fresh clone compiles them once, for
-            # seconds): one step of a throwaway twin, so no timer tick waits for them.
-            Twin(scene).advance(scene.time_step, activation=np.zeros(scene.n))
+            # seconds), on a throwaway twin, so no timer tick waits for them: a first
+            # step, a held one, one that ends inside the integrator's last step (the
+            # interpolation) and a voltage command (the charges' path).
+            warm, zero = Twin(scene), np.zeros(scene.n)
+            for dt, kind in ((1.0, 'activation'), (1.0, 'activation'), (1e-3, 'activation'),
+                             (1.0, 'voltage')):
+                warm.advance(dt * scene.time_step, **{kind: zero})
 
         pub = lambda name, t: self.create_publisher(t, name, TOPIC_BY_NAME[name].qos)  # noqa: E731
         from diagnostic_msgs.msg import DiagnosticArray
