@@ -25,6 +25,7 @@ Topics, types and QoS: :mod:`dea_twin.ros.topics` and docs/ROS.md.
 
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 import threading
@@ -132,6 +133,13 @@ class TwinNode(Node):
             for dt, kind in ((1.0, 'activation'), (1.0, 'activation'), (1e-3, 'activation'),
                              (1.0, 'voltage')):
                 warm.advance(dt * scene.time_step, **{kind: zero})
+        # What exists now (the compiled kernels' objects: ~0.8 million after a fresh
+        # compile) stays out of the garbage collector's full passes: one over them paused
+        # the node for 0.2-0.35 s (measured; 0.03 s with numba's cache warm), long enough
+        # to miss a fifth of a second of heartbeats; after gc.freeze a full pass takes
+        # microseconds.
+        gc.collect()
+        gc.freeze()
 
         pub = lambda name, t: self.create_publisher(t, name, TOPIC_BY_NAME[name].qos)  # noqa: E731
         from diagnostic_msgs.msg import DiagnosticArray

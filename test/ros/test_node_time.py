@@ -97,18 +97,14 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     voltage.publish(Float64MultiArray(data=COMMAND))
     probe.wait_for(lambda: values()['command_time'] != '', timeout=10, what='the command held')
     t_c = float(values()['command_time'])
-    # the heartbeat repeats a state when no step came between two beats: one per stamp.
-    # A node that stalls once (seen at the first command of a fresh clone's first run)
-    # catches up in batches and publishes their ends only: the window is then widened
-    # until it holds enough states to compare.
-    after = []
-    for k in range(1, 6):
-        probe.wait_for(lambda k=k: stamp_s(joints[-1]) > t_c + k * watch, timeout=15,
-                       what=f'{k * watch} s of simulated time')
-        after = list({stamp_s(m): m for m in joints
-                      if t_c + 1e-4 < stamp_s(m) <= t_c + k * watch}.values())
-        if len(after) >= 5:
-            break
+    probe.wait_for(lambda: stamp_s(joints[-1]) > t_c + watch, timeout=15,
+                   what=f'{watch} s of simulated time')
+
+    # the heartbeat repeats a state when no step came between two beats: one per stamp
+    # (a node paused by a full garbage-collector pass over its compiled kernels, before
+    # it froze them, gave 1 to 4 here: TwinNode.__init__)
+    after = list({stamp_s(m): m for m in joints if t_c + 1e-4 < stamp_s(m) <= t_c + watch}
+                 .values())
     assert len(after) >= 5
     t_rel = np.array([stamp_s(m) - t_c for m in after])
     traj = dea_twin.Twin(dea_twin.load_scene(dynamic_scene)).simulate(t_rel, voltage=COMMAND)
