@@ -710,6 +710,28 @@ def _hermite(seg, t0, t1, t, n, N, q, v, e, Q):
                 + H3 * b[m] + H4 * hh * b[m + N] + H5 * hq * b[m + 2 * N])
 
 
+@kernels.jit_inline
+def _add_stage_rates(row, count, hh, with_q, Yv, Fv, Fe, FQ, aq, av, ae, aQ):
+    """a += hh sum_{j < count} row[j] (rate of stage j): the known part of a stage
+    (row: its row of A) and the embedded error estimate (row: b - b_hat) are both this
+    sum. q gets the stage's Yv and v its Fv (when with_q), e its Fe, Q its FQ; a stage of
+    zero weight is skipped."""
+    n = aq.shape[0]
+    N = aQ.shape[0]
+    for sj in range(count):
+        w = hh * row[sj]
+        if w == 0.0:
+            continue
+        if with_q:
+            for j in range(n):
+                aq[j] += w * Yv[sj, j]
+                av[j] += w * Fv[sj, j]
+        for i in range(N):
+            for k in range(4):
+                ae[i, k] += w * Fe[sj, i, k]
+            aQ[i] += w * FQ[sj, i]
+
+
 @_jit
 def _stiffness_left(sa, g, tau, crossed, t):
     """1 - s a + g exp(-(t - t_cross) / tau) (the pull-in rule; 1 - s a + g when not
@@ -857,17 +879,7 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                 for k in range(4):
                     pse[i, k] = e[i, k]
                 psQ[i] = Q[i]
-            for sj in range(si):
-                w = hh * TA[si, sj]
-                if w == 0.0:
-                    continue
-                for j in range(n):
-                    psq[j] += w * Yv[sj, j]
-                    psv[j] += w * Fv[sj, j]
-                for i in range(N):
-                    for k in range(4):
-                        pse[i, k] += w * Fe[sj, i, k]
-                    psQ[i] += w * FQ[sj, i]
+            _add_stage_rates(TA[si], si, hh, True, Yv, Fv, Fe, FQ, psq, psv, pse, psQ)
             # The guess: a Taylor expansion from the computed stage nearest in time (q, q',
             # q'' there, and q''' from the next nearest), O(h^4).
             jn, kn = 0, -1
@@ -923,18 +935,7 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                 for k in range(4):
                     ee[i, k] = 0.0
                 eQ[i] = 0.0
-            for sj in range(S):
-                w = hh * TE[sj]
-                if w == 0.0:
-                    continue
-                if level == 0:
-                    for j in range(n):
-                        eq[j] += w * Yv[sj, j]
-                        ev[j] += w * Fv[sj, j]
-                for i in range(N):
-                    for k in range(4):
-                        ee[i, k] += w * Fe[sj, i, k]
-                    eQ[i] += w * FQ[sj, i]
+            _add_stage_rates(TE, S, hh, level == 0, Yv, Fv, Fe, FQ, eq, ev, ee, eQ)
             _filter_rhs(eq, ev, ee, eQ, c, level, Yq[sl], YQ[sl], C, vde, L, UX, UY, UT, P,
                         rhs)
             for j in range(n):
