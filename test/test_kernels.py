@@ -39,7 +39,8 @@ def test_cholesky_and_solve_match_lapack(n):
     Hz = np.empty((n, U + 1))
     dinv = np.empty(n)
     y = b.copy()
-    assert kernels._cholesky(np.ascontiguousarray(ab.T), R, Hz, dinv, s, e_ref, y)
+    assert kernels._cholesky(np.ascontiguousarray(ab.T), R, Hz, dinv, s, e_ref, y,
+                             kernels.local_scratch())
     np.testing.assert_allclose(Hz.T, abz, rtol=1e-14, atol=0)
     ref = cholesky_banded(abz, lower=False)
     np.testing.assert_allclose(R.T, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
@@ -51,7 +52,7 @@ def test_cholesky_and_solve_match_lapack(n):
     np.testing.assert_allclose(x, x_ref, rtol=1e-10, atol=1e-12)
     # in place (R is A), as _newton does
     A_in = np.ascontiguousarray(ab.T).copy()
-    assert kernels._cholesky(A_in, A_in, Hz, dinv, s, e_ref, b.copy())
+    assert kernels._cholesky(A_in, A_in, Hz, dinv, s, e_ref, b.copy(), kernels.local_scratch())
     np.testing.assert_array_equal(A_in, R)
 
 
@@ -61,7 +62,8 @@ def test_cholesky_rejects_indefinite():
     ab[U, 17] = -1.0
     out = np.empty((n, U + 1))
     assert not kernels._cholesky(np.ascontiguousarray(ab.T), out, np.empty((n, U + 1)),
-                                 np.empty(n), np.ones(n), 1.0, np.zeros(n))
+                                 np.empty(n), np.ones(n), 1.0, np.zeros(n),
+                                 kernels.local_scratch())
 
 
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba is not installed')
@@ -80,5 +82,20 @@ def test_compiled_and_lapack_positive_definiteness_agree_on_the_pivot_floor():
         assert (positive_definite_factor(band) is not None) == expected
         A = np.ascontiguousarray(band.T)         # transposed band storage of the kernel
         ok = kernels._cholesky(A.copy(), A.copy(), np.empty_like(A), np.empty(n), np.ones(n),
-                               1.0, np.zeros(n))
+                               1.0, np.zeros(n), kernels.local_scratch())
         assert ok == expected
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba is not installed')
+def test_hot_kernels_are_compiled_without_reference_counts():
+    """The kernels of the hot paths are compiled with numba's ``_nrt`` off (an atomic
+    increment and decrement per array per call otherwise: a quarter of an integration);
+    what they compute is checked by the rest of the suite against references."""
+    from dea_twin.model import integrator
+    hot = (kernels._evaluate, kernels._cholesky, kernels._cho_solve, kernels._back_solve,
+           kernels._newton, kernels._newton_short, kernels._newton_command,
+           integrator._stage, integrator._march)
+    for f in hot:
+        assert f.targetoptions.get('_nrt') is False, f.py_func.__name__
+    # the allocating entry points keep numba's runtime (they own the work arrays)
+    assert integrator._integrate.targetoptions.get('_nrt', True) is not False

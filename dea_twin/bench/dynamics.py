@@ -24,7 +24,7 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ..model import integrator, response
+from ..model import integrator, kernels, response
 from ..model.dynamics import INERTIAL
 from ..model.scene import load_scene
 from ..model.twin import Twin
@@ -60,7 +60,8 @@ class FirstOrder:
                        L=np.empty((N, 5)), UX=np.empty((N, 5)), UY=np.empty((N, 5)),
                        UT=np.empty((N, 5)), C=np.empty(N), vde=np.empty(N), a=np.empty(N),
                        kw=np.empty((N, 5)), l0w=np.empty((N, 5)), et=np.empty((N, 5)),
-                       g=np.empty(n), bT=np.empty((n, 11)))
+                       g=np.empty(n), bT=np.empty((n, 11)), W=np.empty((N, 5)),
+                       sc=kernels.local_scratch())
         self.evaluations = 0
         self.jacobians = 0
 
@@ -82,7 +83,8 @@ class FirstOrder:
         integrator._rates(np.ascontiguousarray(q), np.ascontiguousarray(v),
                           np.ascontiguousarray(e), Q, self.u, INERTIAL, self.d.packed(),
                           w['fv'], w['fe'], w['fQ'], w['L'], w['UX'], w['UY'], w['UT'], w['C'],
-                          w['vde'], w['a'], w['kw'], w['l0w'], w['et'], w['g'], w['bT'])
+                          w['vde'], w['a'], w['kw'], w['l0w'], w['et'], w['g'], w['bT'],
+                          w['W'], w['sc'])
         return np.concatenate([v, w['fv'], w['fe'].reshape(-1), w['fQ'][self.charged]])
 
     def jac(self, t, y):

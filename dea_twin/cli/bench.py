@@ -305,6 +305,13 @@ certificate re-checks the answer, including the antisymmetric modes the pin cann
   iterations with its own banded Cholesky (transposed band storage, right-looking with
   reciprocal pivots, the band factorised in place and the forward solve fused into it;
   ~2x faster than LAPACK `dpbtrf` on the (11, n) layout here, scaling included).
+* The compiled kernels on the hot paths (the energy kernel, the Cholesky and its solves,
+  the Newton loops, the time stepper) allocate nothing and are compiled without numba's
+  reference counting (`kernels.BORROWED_OPTIONS`): numba increments and decrements,
+  atomically, the count of every array a compiled function touches on each call, and
+  its pruning pass removes them only in a function with no call, view or early return;
+  perf put a quarter of all samples of a step response on those two instructions.
+  Their work arrays are allocated once by the outermost compiled call.
 * N = 3 (n = 25): the compiled solve is ~10 us: the warm start takes 1-3 Newton
   steps (tol 1e-4: 1; 1e-8: 2; 1e-10: 3; a chord step after a long one was measured
   and dropped, kernels' module docstring), each step one evaluation (~0.7 us: the

@@ -39,7 +39,8 @@ import numpy as np
 from .energy import SceneTerms, band_to_dense
 from .errors import SceneError
 from .geometry import BLOCK, Q_GX, Q_GY, Q_TH
-from .kernels import SPRING_HEADS, SPRING_TAILS, local, separation
+from .kernels import (JIT_OPTIONS, jit_inline, SCRATCH_ROWS, SCRATCH_X, SPRING_HEADS, SPRING_TAILS, local,
+                      separation)
 from .sensing import EPS0, annulus_area
 from .solver import Scaling
 from .system import System
@@ -66,7 +67,14 @@ PACKED_FIELDS = ('k0', 'l0', 'r', 'H', 'kF', 'HF', 'gg', 'clamp', 'has_frame', '
 
 
 def _jit(f):
-    return njit(cache=True, nogil=True)(f) if njit is not None else f
+    return njit(**JIT_OPTIONS)(f) if njit is not None else f
+
+
+# The small loops of the stage solve are inlined where they are called (numba IR
+# inlining): a compiled call costs an atomic increment and decrement of each array the
+# callee uses (numba's reference counts; its pruning pass gives up on a function that
+# calls another, whose error status might end it early), ~25% of an integration before.
+_inline = jit_inline
 
 
 @dataclass(frozen=True)
@@ -273,16 +281,15 @@ class DynamicSystem:
 # the 11 local coordinates); the DE segments (1, 2) also depend on theta (slot 6).
 
 
-@_jit
-def _segments(q, P, L, UX, UY, UT):
+@_inline
+def _segments(q, P, L, UX, UY, UT, sc):
     """Per taxel and segment: length L (N, 5), unit vector (UX, UY) (N, 5) and dl/dtheta UT
-    (N, 5) (nonzero for the DE segments)."""
+    (N, 5) (nonzero for the DE segments). sc: :func:`kernels.local_scratch`."""
     r, Hb, clamp = P[2], P[3], P[7]
     N = r.shape[0]
-    X = np.empty(11)
-    idx = np.empty(11, np.int64)
+    X = sc[SCRATCH_X]
     for i in range(N):
-        local(q, i, N, clamp, X, idx)
+        local(q, i, N, clamp, X)
         cth, sth = np.cos(X[6]), np.sin(X[6])
         rc0, rc1 = r[i] * cth, r[i] * sth
         for t in range(5):
@@ -300,10 +307,10 @@ def _lengths(q, P, L):
     UX = np.empty((N, 5))
     UY = np.empty((N, 5))
     UT = np.empty((N, 5))
-    _segments(q, P, L, UX, UY, UT)
+    _segments(q, P, L, UX, UY, UT, np.empty((SCRATCH_ROWS, 11)))
 
 
-@_jit
+@_inline
 def _slots(i, t, N, UX, UY, UT, cols, vals):
     """The nonzero entries of grad l of segment t of taxel i: (global index, value), m of
     them (clamped slots left out). Returns m."""
@@ -332,7 +339,7 @@ def _slots(i, t, N, UX, UY, UT, cols, vals):
     return m
 
 
-@_jit
+@_inline
 def _seg_rates(x, UX, UY, UT, W):
     """W (N, 5) = grad l_j . x for every segment (x (n,): a rate or a correction), from
     the unit vectors of :func:`_segments`; one pass, no per-segment index lists."""
@@ -352,7 +359,7 @@ def _seg_rates(x, UX, UY, UT, W):
             W[i, t] = w
 
 
-@_jit
+@_inline
 def _seg_scatter(coef, UX, UY, UT, g):
     """g (n,) += sum_j coef_j grad l_j over the segments (coef (N, 5); 0 skips one)."""
     N = UX.shape[0]
@@ -381,7 +388,7 @@ def _length_gradients(q, P, G):
     UX = np.empty((N, 5))
     UY = np.empty((N, 5))
     UT = np.empty((N, 5))
-    _segments(q, P, L, UX, UY, UT)
+    _segments(q, P, L, UX, UY, UT, np.empty((SCRATCH_ROWS, 11)))
     cols = np.empty(5, np.int64)
     vals = np.empty(5)
     for i in range(N):
@@ -416,7 +423,7 @@ def _potential(q, k, e, P):
     return V
 
 
-@_jit
+@_inline
 def _add_outer(bT, cols, vals, m, coef):
     """bT (n, 11) transposed upper band += coef * w w^T for the sparse w (cols, vals, m)."""
     U = 10
@@ -428,7 +435,7 @@ def _add_outer(bT, cols, vals, m, coef):
                 bT[jb, U + ia - jb] += coef * vals[a] * vals[b]
 
 
-@_jit
+@_inline
 def _electrodes(L, u, psQ, c, P, C, Q, vde):
     """C (N,), charge Q and DE voltage vde of the implicit stage Q = psQ + c Q' at lengths L.
 
@@ -448,7 +455,7 @@ def _electrodes(L, u, psQ, c, P, C, Q, vde):
             Q[i] = C[i] * u[i]
 
 
-@_jit
+@_inline
 def _dC(L, P, C, i):
     """dC_i / d lbar_i [F/m] (lbar the mean DE length)."""
     capk, r = P[18], P[2]
@@ -457,7 +464,7 @@ def _dC(L, P, C, i):
     return capk[i] * 2.0 * A * np.pi * (2.0 * r[i] + 2.0 * lbar)
 
 
-@_jit
+@_inline
 def _fold(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
     """Fold V at the DE voltages vde and the branches of the stage into kw, l0w (N, 5).
 
@@ -494,7 +501,7 @@ def _capacitance_rate(q, v, P, out):
     UX = np.empty((N, 5))
     UY = np.empty((N, 5))
     UT = np.empty((N, 5))
-    _segments(q, P, L, UX, UY, UT)
+    _segments(q, P, L, UX, UY, UT, np.empty((SCRATCH_ROWS, 11)))
     C = np.empty(N)
     cols = np.empty(5, np.int64)
     vals = np.empty(5)

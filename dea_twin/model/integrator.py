@@ -414,20 +414,22 @@ def step(dsys: DynamicSystem, y: DynState, t: float, dt: float, u: np.ndarray, l
 
 # -- the compiled stepper ----------------------------------------------------------------
 @_jit
-def _rates(q, v, e, Q, u, level, P, fv, fe, fQ, L, UX, UY, UT, C, vde, a, kw, l0w, et, g, bT):
-    """The rates at a state: q'' into fv (inertial), e' into fe, Q' into fQ."""
+def _rates(q, v, e, Q, u, level, P, fv, fe, fQ, L, UX, UY, UT, C, vde, a, kw, l0w, et, g, bT,
+           W, sc):
+    """The rates at a state: q'' into fv (inertial), e' into fe, Q' into fQ. W (N, 5), sc:
+    scratch (the caller allocates, :func:`kernels.local_scratch`)."""
     k0, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity = P[:10]
     mass, cd, alpha, tau, R = P[10], P[11], P[12], P[14], P[15]
     N = r.shape[0]
     n = q.shape[0]
-    _segments(q, P, L, UX, UY, UT)
+    _segments(q, P, L, UX, UY, UT, sc)
     _electrodes(L, u, Q, 0.0, P, C, et[:, 0], vde)      # et[:, 0]: the charge (unchanged)
     _fold(L, vde, e, 0.0, P, kw, l0w, et, a)
-    kernels._evaluate(q, kw, l0w, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 1, g, bT)
+    kernels._evaluate(q, kw, l0w, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 1, g, bT,
+                      sc)
     if level == 0:
         for j in range(n):
             g[j] += alpha * mass[j] * v[j]
-        W = np.empty((N, 5))
         _seg_rates(v, UX, UY, UT, W)
         for i in range(N):
             for t in range(5):
@@ -441,12 +443,14 @@ def _rates(q, v, e, Q, u, level, P, fv, fe, fQ, L, UX, UY, UT, C, vde, a, kw, l0
         fQ[i] = (u[i] - Q[i] / C[i]) / R[i] if R[i] > 0.0 else 0.0
 
 
-@_jit
+@kernels.jit_borrowed
 def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
-           v, e, Q, C, vde, a, L, UX, UY, UT, g, bT, Hz, dinv, z, kw, l0w, factor, eta):
+           v, e, Q, C, vde, a, L, UX, UY, UT, g, bT, Hz, dinv, z, kw, l0w, factor, eta,
+           cols, vals, W, sc):
     """Solve one implicit stage y = psi + c y' for q (in place, from its guess); fills v,
     e, Q, C, vde, a and the segment geometry. Returns (code, iterations, factorisations):
-    0 converged, 1 not converged, 2 tangent not positive definite, 3 not finite.
+    0 converged, 1 not converged, 2 tangent not positive definite, 3 not finite. cols
+    (5,) int, vals (5,), W (N, 5), sc (:func:`kernels.local_scratch`): scratch.
 
     Simplified Newton: the factor of the stage tangent in (bT, dinv) is reused while
     factor[0] says it is valid for this c (every implicit stage of a step has the same
@@ -458,20 +462,23 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
     N = r.shape[0]
     n = q.shape[0]
     U = 10
-    cols = np.empty(5, np.int64)
-    vals = np.empty(5)
-    W = np.empty((N, 5))
     dz_prev = np.inf
     fresh = 0
+    # One return, after the loop: an early return inside a loop leaves numba's reference-
+    # count pruning undone (an atomic increment and decrement of every array argument per
+    # call, measured ~25% of an integration).
+    code = 1
+    its = max_newton
     for it in range(max_newton):
         new = factor[0] == 0
-        _segments(q, P, L, UX, UY, UT)
+        _segments(q, P, L, UX, UY, UT, sc)
         _electrodes(L, u, psQ, c, P, C, Q, vde)
         _fold(L, vde, pse, c, P, kw, l0w, e, a)
         V = kernels._evaluate(q, kw, l0w, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
-                              2 if new else 1, g, bT)
+                              2 if new else 1, g, bT, sc)
         if not np.isfinite(V):
-            return 3, it, fresh
+            code, its = 3, it
+            break
         if level == 0:
             ic = 1.0 / c
             for j in range(n):
@@ -495,9 +502,10 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
             z[j] = -g[j] * s[j] / e_ref
         if new:
             fresh += 1
-            if not kernels._cholesky(bT, bT, Hz, dinv, s, e_ref, z):
+            if not kernels._cholesky(bT, bT, Hz, dinv, s, e_ref, z, sc):
                 factor[0] = 0
-                return 2, it + 1, fresh
+                code, its = 2, it + 1
+                break
             kernels._back_solve(bT, dinv, z)
             factor[0] = 1
         else:
@@ -508,7 +516,8 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
             q[j] += s[j] * z[j]
         if not np.isfinite(dz):
             factor[0] = 0
-            return 3, it + 1, fresh
+            code, its = 3, it + 1
+            break
         done = dz <= newton_tol
         if not done and it == 0:
             # Hairer & Wanner's stopping rule with the contraction of the last stage: the
@@ -517,7 +526,8 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
         if not done and it > 0:
             rate = dz / dz_prev
             if rate >= 1.0 and new:
-                return 1, it + 1, fresh
+                code, its = 1, it + 1
+                break
             if rate > 0.5 and not new:
                 factor[0] = 0                    # contracts too slowly: a new tangent
             if rate < 1.0:
@@ -526,26 +536,26 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
         dz_prev = dz
         if done:
             # The stage's other variables at the final q (explicit in q).
-            _segments(q, P, L, UX, UY, UT)
+            _segments(q, P, L, UX, UY, UT, sc)
             _electrodes(L, u, psQ, c, P, C, Q, vde)
             _fold(L, vde, pse, c, P, kw, l0w, e, a)
             if level == 0:
                 for j in range(n):
                     v[j] = (q[j] - psq[j]) / c
-            return 0, it + 1, fresh
-    return 1, max_newton, fresh
+            code, its = 0, it + 1
+            break
+    return code, its, fresh
 
 
-@_jit
-def _powers(v, e, L, UX, UY, UT, a, level, P, dVda):
-    """Dissipated power [W] at a stage, and dV/da_i (N,) [J] into dVda."""
+@kernels.jit_inline
+def _powers(v, e, L, UX, UY, UT, a, level, P, dVda, W):
+    """Dissipated power [W] at a stage, and dV/da_i (N,) [J] into dVda. W (N, 5): scratch."""
     k0, l0, mass, cd, alpha, gk, tau, drop = P[0], P[1], P[10], P[11], P[12], P[13], P[14], P[17]
     N = L.shape[0]
     p = 0.0
     if level == 0:
         for j in range(v.shape[0]):
             p += alpha * mass[j] * v[j] * v[j]
-        W = np.empty((N, 5))
         _seg_rates(v, UX, UY, UT, W)
         for i in range(N):
             for t in range(5):
@@ -562,15 +572,15 @@ def _powers(v, e, L, UX, UY, UT, a, level, P, dVda):
     return p
 
 
-@_jit
-def _work_power(v, Q, fQ, L, UX, UY, UT, C, level, P, dVda):
+@kernels.jit_inline
+def _work_power(v, Q, fQ, L, UX, UY, UT, C, level, P, dVda, W):
     """The power the sources do through the activation, sum_i dV/da_i da_i/dt [W], at a
     stage (geometry L, UX, UY, UT and C current): a = (Q / (C V_full))^2 where R_i > 0
-    (an ideal source holds a: 0)."""
+    (an ideal source holds a: 0). W (N, 5): scratch."""
     R, Vf = P[15], P[16]
     N = L.shape[0]
     p = 0.0
-    W = np.zeros((N, 5))
+    W[:, :] = 0.0
     if level == 0:
         _seg_rates(v, UX, UY, UT, W)
     for i in range(N):
@@ -585,14 +595,15 @@ def _work_power(v, Q, fQ, L, UX, UY, UT, C, level, P, dVda):
     return p
 
 
-@_jit
-def _filter_rhs(eq, ev, ee, eQ, c, level, q, Q, C, vde, L, UX, UY, UT, P, rhs):
-    """The right-hand side of Shampine's filter (I - c J) x = est, condensed on x_q."""
+@kernels.jit_inline
+def _filter_rhs(eq, ev, ee, eQ, c, level, q, Q, C, vde, L, UX, UY, UT, P, rhs, W):
+    """The right-hand side of Shampine's filter (I - c J) x = est, condensed on x_q. W (N, 5):
+    scratch."""
     l0, mass, cd, alpha, gk, tau, R, Vf, drop, k0 = (P[1], P[10], P[11], P[12], P[13], P[14],
                                                      P[15], P[16], P[17], P[0])
     N = L.shape[0]
     n = q.shape[0]
-    W = np.zeros((N, 5))
+    W[:, :] = 0.0
     for j in range(n):
         rhs[j] = 0.0
     if level == 0:
@@ -616,7 +627,7 @@ def _filter_rhs(eq, ev, ee, eQ, c, level, q, Q, C, vde, L, UX, UY, UT, P, rhs):
     _seg_scatter(W, UX, UY, UT, rhs)
 
 
-@_jit
+@kernels.jit_inline
 def _pack_end(out, q, v, a, e, fe, se, Q, fQ, sQ):
     """One end of a step into out (3 n + 15 N,): q, q', q'', e (N, 4), e', e'', Q, Q', Q''."""
     n = q.shape[0]
@@ -636,7 +647,7 @@ def _pack_end(out, q, v, a, e, fe, se, Q, fQ, sQ):
         out[o + 14 * N + i] = sQ[i]
 
 
-@_jit
+@kernels.jit_inline
 def _second_rates(v, fe, Q, fQ, L, UX, UY, UT, C, P, W, se, sQ):
     """The second time derivatives of e and Q at a state (its geometry L, UX, UY, UT, C
     current; inertial: v = q'), for the quintic dense output: tau e'' = l' - e', and
@@ -732,7 +743,7 @@ def _add_stage_rates(row, count, hh, with_q, Yv, Fv, Fe, FQ, aq, av, ae, aQ):
             aQ[i] += w * FQ[sj, i]
 
 
-@_jit
+@kernels.jit_inline
 def _stiffness_left(sa, g, tau, crossed, t):
     """1 - s a + g exp(-(t - t_cross) / tau) (the pull-in rule; 1 - s a + g when not
     crossed yet at this value)."""
@@ -746,18 +757,11 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                newton_tol, max_newton, max_steps, gde, taude, crossed, energy,
                out_q, out_v, out_e, out_Q, out_E, stats, TA, TE, TC, TORDER, expo,
                overshoot, seg, mem, bT, dinv, rates0, werr):
-    """The compiled loop of an ESDIRK tableau (TA (S, S) lower triangular, first row 0,
-    one diagonal value; stiffly accurate: the solution is the last stage): TE (S,) the
-    error weights (b - b_hat), TC (S,) the abscissae, TORDER (S,) the stages in time
-    order, expo the step controller's exponent (1 / (embedded order + 1))."""
-    r, gk, tau, R, drop, s, e_ref = P[2], P[13], P[14], P[15], P[17], P[19], P[20]
-    N = r.shape[0]
+    """The compiled integration: allocates the work arrays of :func:`_march` (one call
+    per integration), then runs it; arguments as :func:`_march`."""
+    N = P[2].shape[0]
     n = q.shape[0]
-    T = t_out.shape[0]
     S = TC.shape[0]
-    t_end = t_out[T - 1]
-    gam = TA[S - 1, S - 1]
-    # work arrays
     L = np.empty((N, 5))
     UX = np.empty((N, 5))
     UY = np.empty((N, 5))
@@ -773,16 +777,16 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
     rhs = np.empty(n)
     # stage values (stage 0: the state at the start of the step) and their rates
     Yq = np.zeros((S, n))
-    Yv = np.zeros((S, n))      # the rate of q (inertial: q')
-    Fv = np.zeros((S, n))      # q'' (inertial)
+    Yv = np.zeros((S, n))         # the rate of q (inertial: q')
+    Fv = np.zeros((S, n))         # q'' (inertial)
     Ye = np.zeros((S, N, 4))
     Fe = np.zeros((S, N, 4))
     YQ = np.zeros((S, N))
     FQ = np.zeros((S, N))
     Ya = np.zeros((S, N))
-    DV = np.zeros((S, N))      # dV/da_i at each stage
-    Pw = np.zeros(S)           # dissipated power at each stage
-    Wp = np.zeros(S)           # the sources' power through the activation at each stage
+    DV = np.zeros((S, N))         # dV/da_i at each stage
+    Pw = np.zeros(S)              # dissipated power at each stage
+    Wp = np.zeros(S)              # the sources' power through the activation at each stage
     psq = np.empty(n)
     psv = np.zeros(n)
     pse = np.empty((N, 4))
@@ -795,8 +799,44 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
     sa_prev = np.empty(N)
     qrate = np.zeros(n)           # quasi-static: the rate of q over the last step
     Wq = np.empty((N, 5))
+    Ws = np.empty((N, 5))         # scratch of the stage functions
+    cols = np.empty(5, np.int64)
+    vals = np.empty(5)
+    sc = np.empty((kernels.SCRATCH_ROWS, 11))
     Se = np.zeros((2, N, 4))      # e'' at the start (0) and the end (1) of the step (inertial)
     SQ = np.zeros((2, N))         # Q'' likewise
+    factor = np.zeros(1, np.int64)  # 1: (bT, dinv) hold the factor of the tangent at c
+    eta = np.ones(1)              # the Newton contraction eta = rate / (1 - rate)
+    work = (L, UX, UY, UT, C, vde, kw, l0w, et, g, Hz, z, rhs, Yq, Yv, Fv, Ye, Fe, YQ, FQ, Ya,
+            DV, Pw, Wp, psq, psv, pse, psQ, eq, ev, ee, eQ, left_prev, sa_prev, qrate, Wq, Ws,
+            cols, vals, sc, Se, SQ, factor, eta)
+    return _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixed,
+                  newton_tol, max_newton, max_steps, gde, taude, crossed, energy, out_q, out_v,
+                  out_e, out_Q, out_E, stats, TA, TE, TC, TORDER, expo, overshoot, seg, mem,
+                  bT, dinv, rates0, werr, work)
+
+
+@kernels.jit_borrowed
+def _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixed,
+           newton_tol, max_newton, max_steps, gde, taude, crossed, energy,
+           out_q, out_v, out_e, out_Q, out_E, stats, TA, TE, TC, TORDER, expo,
+           overshoot, seg, mem, bT, dinv, rates0, werr, work):
+    """The compiled loop of an ESDIRK tableau (TA (S, S) lower triangular, first row 0,
+    one diagonal value; stiffly accurate: the solution is the last stage): TE (S,) the
+    error weights (b - b_hat), TC (S,) the abscissae, TORDER (S,) the stages in time
+    order, expo the step controller's exponent (1 / (embedded order + 1)); work: the work
+    arrays of :func:`_integrate`. Allocates nothing (compiled without reference counts,
+    :data:`kernels.BORROWED_OPTIONS`)."""
+    r, gk, tau, R, drop, s, e_ref = P[2], P[13], P[14], P[15], P[17], P[19], P[20]
+    N = r.shape[0]
+    n = q.shape[0]
+    T = t_out.shape[0]
+    S = TC.shape[0]
+    t_end = t_out[T - 1]
+    gam = TA[S - 1, S - 1]
+    (L, UX, UY, UT, C, vde, kw, l0w, et, g, Hz, z, rhs, Yq, Yv, Fv, Ye, Fe, YQ, FQ, Ya, DV, Pw,
+     Wp, psq, psv, pse, psQ, eq, ev, ee, eQ, left_prev, sa_prev, qrate, Wq, Ws, cols, vals, sc,
+     Se, SQ, factor, eta) = work
 
     for j in range(n):
         Yq[0, j] = q[j]
@@ -806,8 +846,8 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
             Ye[0, i, k] = e[i, k]
         YQ[0, i] = Q[i]
     _rates(q, v, e, Q, u, level, P, Fv[0], Fe[0], FQ[0], L, UX, UY, UT, C, vde, Ya[0], kw,
-           l0w, et, g, bT)
-    Pw[0] = _powers(v, e, L, UX, UY, UT, Ya[0], level, P, DV[0])
+           l0w, et, g, bT, Ws, sc)
+    Pw[0] = _powers(v, e, L, UX, UY, UT, Ya[0], level, P, DV[0], Ws)
     if mem[4] > 0.0:
         # the rates of the state as the last step of the previous call left them (first
         # same as last): a chain of calls takes the steps one call would
@@ -822,7 +862,7 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
             SQ[0, i] = rates0[o + 14 * N + i]
     elif level == 0:
         _second_rates(v, Fe[0], Q, FQ[0], L, UX, UY, UT, C, P, Wq, Se[0], SQ[0])
-    Wp[0] = _work_power(v, Q, FQ[0], L, UX, UY, UT, C, level, P, DV[0])
+    Wp[0] = _work_power(v, Q, FQ[0], L, UX, UY, UT, C, level, P, DV[0], Ws)
     for i in range(N):
         sa_prev[i] = drop * Ya[0, i]
         left_prev[i] = _stiffness_left(sa_prev[i], gde[i], taude[i], crossed[i], t)
@@ -840,9 +880,7 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
     code = 0
     # the stepper's memory from call to call (mem: c of the factor in (bT, dinv), eta,
     # factor valid, just rejected, rates0 valid)
-    factor = np.zeros(1, np.int64)      # 1: (bT, dinv) hold the factor of the tangent at c
     factor[0] = 1 if mem[2] > 0.0 else 0
-    eta = np.ones(1)                    # the Newton contraction eta = rate / (1 - rate)
     eta[0] = mem[1]
     c_factor = mem[0]
     factorisations = 0
@@ -901,7 +939,8 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                     Yq[si, j] = q[j] + TC[si] * hh * qrate[j]
             st, its, nf = _stage(Yq[si], psq, psv, pse, psQ, c, u, level, P, newton_tol,
                                  max_newton, Yv[si], Ye[si], YQ[si], C, vde, Ya[si], L, UX,
-                                 UY, UT, g, bT, Hz, dinv, z, kw, l0w, factor, eta)
+                                 UY, UT, g, bT, Hz, dinv, z, kw, l0w, factor, eta, cols,
+                                 vals, Ws, sc)
             newton += its
             factorisations += nf
             if st != 0:
@@ -912,8 +951,9 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                 for k in range(4):
                     Fe[si, i, k] = (Ye[si, i, k] - pse[i, k]) * ic
                 FQ[si, i] = (YQ[si, i] - psQ[i]) * ic if R[i] > 0.0 else 0.0
-            Pw[si] = _powers(Yv[si], Ye[si], L, UX, UY, UT, Ya[si], level, P, DV[si])
-            Wp[si] = _work_power(Yv[si], YQ[si], FQ[si], L, UX, UY, UT, C, level, P, DV[si])
+            Pw[si] = _powers(Yv[si], Ye[si], L, UX, UY, UT, Ya[si], level, P, DV[si], Ws)
+            Wp[si] = _work_power(Yv[si], YQ[si], FQ[si], L, UX, UY, UT, C, level, P, DV[si],
+                                 Ws)
         if st != 0:
             failed += 1
             factor[0] = 0
@@ -937,7 +977,7 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                 eQ[i] = 0.0
             _add_stage_rates(TE, S, hh, level == 0, Yv, Fv, Fe, FQ, eq, ev, ee, eQ)
             _filter_rhs(eq, ev, ee, eQ, c, level, Yq[sl], YQ[sl], C, vde, L, UX, UY, UT, P,
-                        rhs)
+                        rhs, Ws)
             for j in range(n):
                 z[j] = rhs[j] * s[j] / e_ref
             kernels._cho_solve(bT, dinv, z)

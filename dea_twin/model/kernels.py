@@ -130,7 +130,7 @@ def evaluate(energy, q: np.ndarray, order: int = 2):
     g = np.empty(p.n) if order >= 1 else np.empty(0)
     band = np.empty((11, p.n)) if order >= 2 else np.empty((11, 0))
     V = _evaluate(q, _k(energy), p.l0, p.r, p.H, p.kF, p.HF, p.gg, p.clamp, p.has_frame,
-                  p.has_gravity, order, g, band.T)
+                  p.has_gravity, order, g, band.T, local_scratch())
     return V, (g if order >= 1 else None), (band if order >= 2 else None)
 
 
@@ -199,12 +199,12 @@ def _newton_answer(status: int, q: np.ndarray, HzT: np.ndarray, out: np.ndarray)
 
 def _work(n: int) -> tuple:
     """Work array of :func:`_newton_short` and :func:`_newton_command` for n = 9 N - 2
-    coordinates, kept per thread (as :func:`_scratch`): (work (29 n + 7 + 5 N,), its
-    entries 29 n .. 29 n + 7, the solve's outputs). One array, not four: numba's
-    dispatch costs ~0.05 us per array argument."""
+    coordinates, kept per thread (as :func:`_scratch`): (work (29 n + 7 + 5 N + 11
+    SCRATCH_ROWS,), its entries 29 n .. 29 n + 7, the solve's outputs). One array, not
+    four: numba's dispatch costs ~0.05 us per array argument."""
     buf = getattr(_local, 'short', None)
     if buf is None or buf[2] != n:
-        work = np.empty(29 * n + 7 + 5 * ((n + 2) // 9))
+        work = np.empty(29 * n + 7 + 5 * ((n + 2) // 9) + 11 * SCRATCH_ROWS)
         buf = _local.short = (work, work[29 * n:29 * n + 7], n)
     return buf[0], buf[1]
 
@@ -223,7 +223,8 @@ def tangent_step(energy, q0: np.ndarray, s: np.ndarray, e_ref: float):
     HzT = np.empty((n, 11))
     _, out, g, band, dinv, *_ = _scratch(n)
     ok = _tangent(q, s, e_ref, _k(energy), pk.l0, pk.r, pk.H, pk.kF, pk.HF, pk.gg, pk.clamp,
-                  pk.has_frame, pk.has_gravity, gz, HzT, p, q_new, out, g, band, dinv)
+                  pk.has_frame, pk.has_gravity, gz, HzT, p, q_new, out, g, band, dinv,
+                  local_scratch())
     return ok, q_new, float(out[0]), gz, HzT.T, p
 
 
@@ -247,19 +248,46 @@ def _scratch(n: int) -> tuple:
     return buf
 
 
+# error_model='numpy': a division by zero gives inf or nan, as in numpy, instead of
+# raising; the kernels check finiteness themselves (a raise path also costs the
+# reference-count pruning below).
+JIT_OPTIONS = dict(cache=True, nogil=True, error_model='numpy')
+# The hot kernels allocate nothing and keep no array beyond the call, so they are
+# compiled without numba's reference counting (its nopython target's ``_nrt`` flag): each
+# array they use is owned by their caller for the whole call. With it, every such call
+# made an atomic increment and decrement of every array it touched, numba's pruning
+# pass removing them only in a function without calls, views or early returns: measured
+# 25 % of all samples of an integration (perf: the two instructions after ``lock incq``
+# and ``lock decq``), 75 ns against 10 ns for a six-array loop. A kernel compiled so
+# cannot allocate (numba refuses at compile time).
+BORROWED_OPTIONS = dict(JIT_OPTIONS, _nrt=False)
+
+
 def _jit(f):
-    return njit(cache=True, fastmath=False, nogil=True)(f) if HAVE_NUMBA else f
+    return njit(fastmath=False, **JIT_OPTIONS)(f) if HAVE_NUMBA else f
+
+
+def jit_borrowed(f):
+    """A kernel that allocates nothing, compiled without reference counting (above)."""
+    return njit(fastmath=False, **BORROWED_OPTIONS)(f) if HAVE_NUMBA else f
+
+
+FASTMATH = {'reassoc', 'contract', 'nsz', 'arcp'}
 
 
 def _jit_fast(f):
     """Reassociation allowed (vectorised dot products; no NaN/inf assumptions)."""
-    return (njit(cache=True, fastmath={'reassoc', 'contract', 'nsz', 'arcp'}, nogil=True)(f)
-            if HAVE_NUMBA else f)
+    return njit(fastmath=FASTMATH, **JIT_OPTIONS)(f) if HAVE_NUMBA else f
+
+
+def _jit_fast_borrowed(f):
+    """:func:`_jit_fast` for a kernel that allocates nothing (as :func:`jit_borrowed`)."""
+    return njit(fastmath=FASTMATH, **BORROWED_OPTIONS)(f) if HAVE_NUMBA else f
 
 
 def jit_inline(f):
     """A small kernel inlined where it is called (numba IR inlining, no call overhead)."""
-    return njit(cache=True, nogil=True, inline='always')(f) if HAVE_NUMBA else f
+    return njit(inline='always', **JIT_OPTIONS)(f) if HAVE_NUMBA else f
 
 
 # The five two-point elements of a taxel (S_i1, DE_i1, DE_i2, S_i2, B_i): the local x slot
@@ -293,21 +321,39 @@ def separation(X, t, rc0, rc1, H):
 
 
 @jit_inline
-def local(q, i, N, clamp, X, idx):
-    """X (11,) the local coordinates of taxel i (geometry.py's layout), idx (11,) their
-    indices in q (-1: a clamp, A_1 or F_N)."""
+def local(q, i, N, clamp, X):
+    """X (11,) the local coordinates of taxel i (geometry.py's layout); slot a is q's
+    entry 9 i - 2 + a unless it is a clamp (:func:`free_slot`)."""
     base = 9 * i - 2
     for a in range(11):
-        j = base + a
-        idx[a] = j
         if i == 0 and a < 2:
             X[a] = 0.0
-            idx[a] = -1
         elif i == N - 1 and a >= 9:
             X[a] = clamp[a - 9]
-            idx[a] = -1
         else:
-            X[a] = q[j]
+            X[a] = q[base + a]
+
+
+@jit_inline
+def free_slot(i, N, a):
+    """Whether local slot a of taxel i is a coordinate (not the clamp A_1 or F_N)."""
+    return not ((i == 0 and a < 2) or (i == N - 1 and a >= 9))
+
+
+# The work rows of one taxel's element loop (:func:`local_scratch`): X, its gradient,
+# a column of the Cholesky factor, then its Hessian (11 rows).
+SCRATCH_X, SCRATCH_G, SCRATCH_L, SCRATCH_H = 0, 1, 2, 3
+SCRATCH_ROWS = 14
+
+
+def local_scratch() -> np.ndarray:
+    """The small work array (SCRATCH_ROWS, 11) of :func:`_evaluate`, :func:`_cholesky` and
+    the time response's segment loops, allocated once by the outermost compiled call: an
+    allocation inside a compiled function costs more than its own ~25 ns, because numba's
+    reference-count pruning then leaves an atomic increment and decrement of every array
+    argument in place (measured: a 15-segment loop 65 ns with one np.empty, 24 ns
+    without)."""
+    return np.empty((SCRATCH_ROWS, 11))
 
 
 @jit_inline
@@ -351,10 +397,11 @@ def _add_spring_hessian(Hl, t, ta, hd, K00, K01, K11, uthx, uthy):
         Hl[6, 6] += kx * uthx + ky * uthy
 
 
-@_jit
-def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g, bT):
+@jit_borrowed
+def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g, bT, sc):
     """V(q); fills g (n,) for order >= 1 and, for order 2, bT (n, 11), the transpose of the
-    upper band: bT[j, u + i - j] = H[i, j] (contiguous per column, for the Cholesky)."""
+    upper band: bT[j, u + i - j] = H[i, j] (contiguous per column, for the Cholesky).
+    sc: :func:`local_scratch`."""
     N = r.shape[0]
     n = q.shape[0]
     u = 10
@@ -362,16 +409,15 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
         g[:] = 0.0
     if order >= 2:
         bT[:, :] = 0.0
-    X = np.empty(11)
-    idx = np.empty(11, np.int64)
-    gl = np.empty(11)
-    Hl = np.empty((11, 11))
+    X = sc[SCRATCH_X]
+    gl = sc[SCRATCH_G]
+    Hl = sc[SCRATCH_H:]
     # (tail slot x, head slot x) of the five springs; -1: no tail (the bias anchor).
     tails, heads = SPRING_TAILS, SPRING_HEADS
     V = 0.0
     for i in range(N):
         base = 9 * i - 2
-        local(q, i, N, clamp, X, idx)
+        local(q, i, N, clamp, X)
         th = X[6]
         cth, sth = np.cos(th), np.sin(th)
         rc0, rc1 = r[i] * cth, r[i] * sth
@@ -425,22 +471,19 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
                 Hl[10, 10] += kF[i]
         if order >= 1:
             for a in range(11):
-                if idx[a] >= 0:
-                    g[idx[a]] += gl[a]
-        if order >= 2 and 0 < i < N - 1:    # interior taxel: idx[a] = base + a, all free
+                if free_slot(i, N, a):
+                    g[base + a] += gl[a]
+        if order >= 2 and 0 < i < N - 1:    # interior taxel: every slot free
             for a in range(11):
                 for b in range(a, 11):
                     bT[base + b, u + a - b] += Hl[a, b]
         elif order >= 2:
             for a in range(11):
-                ia = idx[a]
-                if ia < 0:
+                if not free_slot(i, N, a):
                     continue
-                for b in range(11):
-                    jb = idx[b]
-                    if jb < 0 or ia > jb:
-                        continue
-                    bT[jb, u + ia - jb] += Hl[a, b]
+                for b in range(a, 11):
+                    if free_slot(i, N, b):
+                        bT[base + b, u + a - b] += Hl[a, b]
     if has_gravity:
         for j in range(n):
             V += gg[j] * q[j]
@@ -449,8 +492,8 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
     return V
 
 
-@_jit_fast
-def _cholesky(A, R, Hz, dinv, s, e_ref, y):
+@_jit_fast_borrowed
+def _cholesky(A, R, Hz, dinv, s, e_ref, y, sc):
     """Banded Cholesky of the scaled matrix D A D / e_ref (D = diag(s)) = R^T R, on
     transposed upper band storage (n, u + 1), u = 10: A[j, u + i - j] = H[i, j]. False
     when not positive definite: a pivot <= 0, or below PIVOT_FLOOR times the largest
@@ -463,10 +506,10 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
     read before it is overwritten). dinv[j] = 1 / R[j, u] (for :func:`_cho_solve`).
     Fused with the first triangular solve: y <- R^-T y, in place, column by column as the
     pivots are found (the same operations as the first half of :func:`_cho_solve`); the
-    second half is :func:`_back_solve`."""
+    second half is :func:`_back_solve`. sc: :func:`local_scratch`."""
     n = A.shape[0]
     U = 10
-    l = np.zeros(U + 1)
+    l = sc[SCRATCH_L]
     dmax = 0.0                          # largest scaled diagonal entry (one pass first)
     for j in range(n):
         dmax = max(dmax, A[j, U] * s[j] * s[j] / e_ref)
@@ -522,7 +565,7 @@ def _cholesky(A, R, Hz, dinv, s, e_ref, y):
     return True
 
 
-@_jit_fast
+@_jit_fast_borrowed
 def _cho_solve(R, dinv, x):
     """x <- (R^T R)^-1 x, in place, for a factor R (n, u + 1) of :func:`_cholesky`, u = 10.
     Both triangular solves are column-oriented (each solved entry updated into the next
@@ -545,7 +588,7 @@ def _cho_solve(R, dinv, x):
     _back_solve(R, dinv, x)
 
 
-@_jit_fast
+@_jit_fast_borrowed
 def _back_solve(R, dinv, x):
     """x <- R^-1 x, in place (the second half of :func:`_cho_solve`)."""
     n = R.shape[0]
@@ -562,7 +605,7 @@ def _back_solve(R, dinv, x):
             x[m - a] -= R[m, U - a] * xm
 
 
-@_jit
+@jit_borrowed
 def _scale(g, bT, s, e_ref, gz, HzT):
     n = g.shape[0]
     u = bT.shape[1] - 1
@@ -576,7 +619,7 @@ def _scale(g, bT, s, e_ref, gz, HzT):
                 HzT[j, u - d] = 0.0
 
 
-@_jit
+@jit_borrowed
 def _arc_step(q, dq, Hb, q_new):
     """Geometry.step: q + dq with each spacer's move about its bias anchor along the arc."""
     n = q.shape[0]
@@ -597,7 +640,7 @@ def _arc_step(q, dq, Hb, q_new):
         q_new[jx + 1] = Hb[i, 1] + f * wy
 
 
-@_jit
+@jit_borrowed
 def _pin(gz, bT, pins, s, e_ref):
     """Hold the coordinates ``pins`` fixed: their scaled gradient entries and their rows and
     columns of the (unscaled, transposed) band become 0, the diagonal a unit scaled
@@ -615,16 +658,17 @@ def _pin(gz, bT, pins, s, e_ref):
         bT[m, U] = e_ref / (s[m] * s[m])            # scaled: exactly 1
 
 
-@_jit
+@jit_borrowed
 def _tangent(q, s, e_ref, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, gz, Hz, p,
-             q_new, out, g, band, dinv):
+             q_new, out, g, band, dinv, sc):
     # g, band, dinv: work arrays (see _scratch). Hz: (n, 11) transposed scaled band at q.
     n = q.shape[0]
-    out[0] = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
+    out[0] = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band,
+                       sc)
     for j in range(n):
         gz[j] = g[j] * s[j] / e_ref
         p[j] = -gz[j]
-    if not _cholesky(band, band, Hz, dinv, s, e_ref, p):
+    if not _cholesky(band, band, Hz, dinv, s, e_ref, p, sc):
         return False
     _back_solve(band, dinv, p)
     for j in range(n):
@@ -655,16 +699,17 @@ def _accepted(V, V_try, gz, p, g_try, s, e_ref, gmax):
     return (V - V_try) / e_ref >= 1e-4 * predicted
 
 
-@_jit
+@jit_borrowed
 def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, HF, gg, clamp,
             has_frame, has_gravity, pins, gz, Hz, out, g, band, dinv, p, dq, q_try, g_try,
-            b_try):
+            b_try, sc):
     # Hz: (n, 11) transposed scaled band, filled at the returned point. g .. b_try: work
-    # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read. The band
+    # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read; sc: see
+    # local_scratch. The band
     # is factorised in place (a smaller working set than a separate factor). pins: indices
     # of coordinates held at their q0 values (see _pin).
     n = q.shape[0]
-    V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
+    V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band, sc)
     evaluations = 1
     iterations = 0
     status = -1
@@ -679,7 +724,7 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         _pin(gz, band, pins, s, e_ref)
         for j in range(n):
             p[j] = -gz[j]
-        if not _cholesky(band, band, Hz, dinv, s, e_ref, p):   # p <- R^-T p on the way
+        if not _cholesky(band, band, Hz, dinv, s, e_ref, p, sc):   # p <- R^-T p on the way
             break                                  # indefinite: the trust region's job
         _back_solve(band, dinv, p)                    # p = -(R^T R)^-1 gz
         pn = 0.0
@@ -704,19 +749,21 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
             dq[j] = s[j] * p[j]
         _arc_step(q, dq, Hb, q_try)
         V_try = _evaluate(q_try, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
-                          g_try, b_try)
+                          g_try, b_try, sc)
         evaluations += 1
         for t in range(pins.shape[0]):
             g_try[pins[t]] = 0.0
         if not _accepted(V, V_try, gz, p, g_try, s, e_ref, gmax):
             break                                  # let the trust region decide
-        q[:] = q_try
+        for j in range(n):
+            q[j] = q_try[j]
         g, g_try = g_try, g
         V = V_try
         band, b_try = b_try, band
     if status != 0:     # converged: gz and Hz are those at q; else band may be factorised
         if np.isfinite(V):
-            _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band)
+            _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band,
+                      sc)
         _scale(g, band, s, e_ref, gz, Hz)
     out[0] = iterations
     out[1] = evaluations
@@ -822,7 +869,7 @@ def _band_cholesky(T, shift, floor, R, dinv):
     return True
 
 
-@_jit_fast
+@_jit_fast_borrowed
 def _dot(x, y):
     s = 0.0
     for j in range(x.shape[0]):
@@ -878,7 +925,7 @@ def _bounds_numpy(a):
     return lo, hi
 
 
-@_jit
+@jit_borrowed
 def _bounds(a):
     lo, hi = np.inf, -np.inf
     for j in range(a.shape[0]):
@@ -890,7 +937,7 @@ def _bounds(a):
     return lo, hi
 
 
-@_jit
+@jit_borrowed
 def _soften(k, de, drop, a):
     worst = -np.inf
     for i in range(a.shape[0]):
@@ -905,7 +952,7 @@ def _soften(k, de, drop, a):
     return worst
 
 
-@_jit
+@jit_borrowed
 def _largest_move(a, b, w):
     m = 0.0
     for j in range(a.shape[0]):
@@ -913,22 +960,25 @@ def _largest_move(a, b, w):
     return m
 
 
-@_jit
+@jit_borrowed
 def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_iter, max_step,
                   has_frame, has_gravity, work, Hz):
     """:func:`_newton` from q = q0 (q: the answer), with its constants and work arrays in
-    a few arrays (T: see Packed; work: see _work, W (7, n) | B (2, n, 11) | out (7,)): the
-    same computation, a third of the arguments to dispatch; out[6] = the largest move
-    max_j |q_j - q0_j| / s_j."""
+    a few arrays (T: see Packed; work: see _work, W (7, n) | B (2, n, 11) | out (7,) |
+    the command's stiffness table (N, 5) | local_scratch): the same computation, a third
+    of the arguments to dispatch; out[6] = the largest move max_j |q_j - q0_j| / s_j."""
     n = q.shape[0]
-    q[:] = q0
+    for j in range(n):
+        q[j] = q0[j]
     W = work[:7 * n].reshape((7, n))
     B = work[7 * n:29 * n].reshape((2, n, 11))
     out = work[29 * n:29 * n + 7]
+    o = 29 * n + 7 + 5 * ((n + 2) // 9)
+    sc = work[o:o + 11 * SCRATCH_ROWS].reshape((SCRATCH_ROWS, 11))
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, T[:, 0:5],
                      T[:, 5], T[:, 6:8], T[:, 8], T[:, 9:11], gg, clamp, has_frame,
                      has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3], W[4], W[5],
-                     W[6], B[1])
+                     W[6], B[1], sc)
     move = 0.0
     for j in range(n):
         move = max(move, abs(q[j] - q0[j]) / s[j])
@@ -936,7 +986,7 @@ def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_i
     return status
 
 
-@_jit
+@jit_borrowed
 def _newton_command(a, C, q0, q, tol, max_iter, max_step, work, Hz):
     """k = the template's stiffness table with its DE columns softened by the activations
     a (:func:`soften`, from the table's own DE column), in the tail of ``work`` (see
@@ -954,9 +1004,11 @@ def _newton_command(a, C, q0, q, tol, max_iter, max_step, work, Hz):
     drop, e_ref, norm_scale = C[o], C[o + 1], C[o + 2]
     has_frame, has_gravity = C[o + 3] != 0.0, C[o + 4] != 0.0
     k = work[29 * n + 7:29 * n + 7 + 5 * N].reshape((N, 5))
-    k[:, :] = k0
+    for i in range(N):
+        for t in range(5):
+            k[i, t] = k0[i, t]
     if not _soften(k, k0[:, 1], drop, a) < 1.0:
         return -2
-    return _newton_short(q0, q, k, T, s, gg, clamp, np.empty(0, np.int64), e_ref,
+    return _newton_short(q0, q, k, T, s, gg, clamp, NO_PINS, e_ref,
                          norm_scale, tol, max_iter, max_step, has_frame, has_gravity, work,
                          Hz)
