@@ -71,9 +71,9 @@ def _jit(f):
 
 
 # The small loops of the stage solve are inlined where they are called (numba IR
-# inlining): a compiled call costs an atomic increment and decrement of each array the
-# callee uses (numba's reference counts; its pruning pass gives up on a function that
-# calls another, whose error status might end it early), ~25% of an integration before.
+# inlining): their callers are compiled without reference counts
+# (kernels.BORROWED_OPTIONS), and a call to a function compiled with them would bring
+# back an atomic increment and decrement of each array it uses.
 _inline = jit_inline
 
 

@@ -464,9 +464,6 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
     U = 10
     dz_prev = np.inf
     fresh = 0
-    # One return, after the loop: an early return inside a loop leaves numba's reference-
-    # count pruning undone (an atomic increment and decrement of every array argument per
-    # call, measured ~25% of an integration).
     code = 1
     its = max_newton
     for it in range(max_newton):

@@ -348,11 +348,9 @@ SCRATCH_ROWS = 14
 
 def local_scratch() -> np.ndarray:
     """The small work array (SCRATCH_ROWS, 11) of :func:`_evaluate`, :func:`_cholesky` and
-    the time response's segment loops, allocated once by the outermost compiled call: an
-    allocation inside a compiled function costs more than its own ~25 ns, because numba's
-    reference-count pruning then leaves an atomic increment and decrement of every array
-    argument in place (measured: a 15-segment loop 65 ns with one np.empty, 24 ns
-    without)."""
+    the time response's segment loops, allocated once by the outermost call: those
+    kernels are compiled without numba's reference counts (:data:`BORROWED_OPTIONS`) and
+    cannot allocate."""
     return np.empty((SCRATCH_ROWS, 11))
 
 
