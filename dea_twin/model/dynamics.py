@@ -296,8 +296,9 @@ def _segments(q, P, L, UX, UY, UT, sc):
             ux, uy = separation(X, t, rc0, rc1, Hb[i])
             ll = np.sqrt(ux * ux + uy * uy)
             L[i, t] = ll
-            UX[i, t] = ux / ll
-            UY[i, t] = uy / ll
+            il = 1.0 / ll
+            UX[i, t] = ux * il
+            UY[i, t] = uy * il
             UT[i, t] = (UX[i, t] * rc1 - UY[i, t] * rc0) if (t == 1 or t == 2) else 0.0
 
 

@@ -462,6 +462,8 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
     N = r.shape[0]
     n = q.shape[0]
     U = 10
+    ie = 1.0 / e_ref
+    ic = 1.0 / c
     dz_prev = np.inf
     fresh = 0
     code = 1
@@ -477,7 +479,6 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
             code, its = 3, it
             break
         if level == 0:
-            ic = 1.0 / c
             for j in range(n):
                 vq = (q[j] - psq[j]) * ic
                 v[j] = vq
@@ -496,7 +497,7 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
                             m = _slots(i, t, N, UX, UY, UT, cols, vals)
                             _add_outer(bT, cols, vals, m, cd[i, t] * ic)
         for j in range(n):
-            z[j] = -g[j] * s[j] / e_ref
+            z[j] = -g[j] * s[j] * ie
         if new:
             fresh += 1
             if not kernels._cholesky(bT, bT, Hz, dinv, s, e_ref, z, sc):
@@ -538,7 +539,7 @@ def _stage(q, psq, psv, pse, psQ, c, u, level, P, newton_tol, max_newton,
             _fold(L, vde, pse, c, P, kw, l0w, e, a)
             if level == 0:
                 for j in range(n):
-                    v[j] = (q[j] - psq[j]) / c
+                    v[j] = (q[j] - psq[j]) * ic
             code, its = 0, it + 1
             break
     return code, its, fresh
@@ -926,12 +927,14 @@ def _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixe
                         kn < 0 or abs(TC[sj] - TC[si]) < abs(TC[kn] - TC[si])):
                     kn = sj
             ch = (TC[si] - TC[jn]) * hh
+            # ch q^(3) / 6 = wj (q''_jn - q''_kn): the difference quotient at the two stages
+            wj = ch / (6.0 * (TC[jn] - TC[kn]) * hh) if kn >= 0 else 0.0
+            if kn < 0:
+                kn = jn
             for j in range(n):
                 if level == 0:
-                    jerk = ((Fv[jn, j] - Fv[kn, j]) / ((TC[jn] - TC[kn]) * hh)
-                            if kn >= 0 else 0.0)
-                    Yq[si, j] = (Yq[jn, j] + ch * (Yv[jn, j] + ch * (0.5 * Fv[jn, j]
-                                                                     + ch * jerk / 6.0)))
+                    Yq[si, j] = (Yq[jn, j] + ch * (Yv[jn, j] + ch * (
+                        0.5 * Fv[jn, j] + wj * (Fv[jn, j] - Fv[kn, j]))))
                 else:
                     Yq[si, j] = q[j] + TC[si] * hh * qrate[j]
             st, its, nf = _stage(Yq[si], psq, psv, pse, psQ, c, u, level, P, newton_tol,

@@ -434,7 +434,8 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
             V += 0.5 * kk * st * st
             if order == 0:
                 continue
-            ex, ey = ux / ll, uy / ll
+            il = 1.0 / ll
+            ex, ey = ux * il, uy * il
             dphi = kk * st
             fx, fy = dphi * ex, dphi * ey
             if ta >= 0:
@@ -450,7 +451,7 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
                 fth1 += fy
             if order < 2:
                 continue
-            tt = dphi / ll
+            tt = dphi * il
             a1 = kk - tt
             K00 = a1 * ex * ex + tt
             K01 = a1 * ex * ey
