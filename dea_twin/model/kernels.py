@@ -259,7 +259,8 @@ JIT_OPTIONS = dict(cache=True, nogil=True, error_model='numpy')
 # pass removing them only in a function without calls, views or early returns: measured
 # 25 % of all samples of an integration (perf: the two instructions after ``lock incq``
 # and ``lock decq``), 75 ns against 10 ns for a six-array loop. A kernel compiled so
-# cannot allocate (numba refuses at compile time).
+# cannot allocate (numba refuses at compile time). ``_nrt`` is a private option of numba
+# (the version is pinned in requirements.txt; test_kernels checks that it is honoured).
 BORROWED_OPTIONS = dict(JIT_OPTIONS, _nrt=False)
 
 
