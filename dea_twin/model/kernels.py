@@ -435,8 +435,7 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
             V += 0.5 * kk * st * st
             if order == 0:
                 continue
-            il = 1.0 / ll
-            ex, ey = ux * il, uy * il
+            ex, ey = ux / ll, uy / ll
             dphi = kk * st
             fx, fy = dphi * ex, dphi * ey
             if ta >= 0:
@@ -452,7 +451,7 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
                 fth1 += fy
             if order < 2:
                 continue
-            tt = dphi * il
+            tt = dphi / ll
             a1 = kk - tt
             K00 = a1 * ex * ex + tt
             K01 = a1 * ex * ey
