@@ -244,3 +244,31 @@ def test_long_array_under_gravity_is_verified_and_flagged():
     ref = Twin(scene).reference
     assert ref.ok and not ref.physical and ref.violations
     _certified_by_lapack(scene, ref.q)
+
+
+def test_soft_mode_below_the_rounding_of_v_converges():
+    """The folded array (prestretch -0.2), at the cold start's load step 1/8 from state (b):
+    a minimum with two soft modes (lambda ~1e-7 k_ref). Displaced 1e-3 L_ref along either,
+    the remaining decrease (~1e-13 E_ref) is below V's rounding bound, and the steps on a
+    small trust radius lower V but raise the largest gradient entry: judged by that, each
+    was rejected and the radius collapsed (STEP_TOO_SMALL, Newton correction ~1e-3); judged
+    by the trapezoid estimate of the decrease from the gradients, it converges in ~10."""
+    from dea_twin.model.energy import band_to_dense
+    scene = load_scene(None, prestretch=-0.2)
+    system = System(scene)
+    d_b = np.full(scene.n, scene.bias_anchor_depth)
+    lam = 0.125
+    energy = system.energy(np.zeros(scene.n), gravity_scale=lam,
+                           bias_free_length=d_b + lam * (scene.bias_free_length - d_b))
+    base = solver.minimize(energy, system.geometry.q_flat, max_iter=1000, pivot_floor=0.0)
+    assert base.ok
+    sc = solver.Scaling(energy)
+    w, modes = np.linalg.eigh(band_to_dense(base.hessian))
+    assert 0 < w[1] < 1e-6
+    for k in (0, 1):
+        for delta in (1e-3, -1e-3):
+            q0 = base.x + sc.s * delta * modes[:, k]
+            r = solver.minimize(energy, q0, max_iter=200, max_step=1e-4, pivot_floor=0.0)
+            assert r.ok, (k, delta, r.message, r.iterations)
+            assert r.iterations <= 50
+            assert np.max(np.abs((r.x - base.x) / sc.s)) <= 1e-6

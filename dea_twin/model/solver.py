@@ -37,7 +37,21 @@ Numerics, and why:
 * **Acceptance near the answer.** |V| is large (stiff, compressed bias springs)
   while the last steps change V by less than its rounding error, so a ratio test
   on V alone would reject good steps and stall. When the predicted decrease is
-  below the rounding level of V, a step is judged by the scaled gradient norm.
+  below the rounding level of V, the decrease is measured from the gradients
+  instead: -(g + g_try) . dz / 2 over the chord dz moved (the trapezoid rule, exact
+  for a quadratic V, and free of |V|'s cancellation), in the same ratio test and
+  radius update as V's; a full Newton step of a positive-definite Hessian is
+  accepted regardless. The largest gradient entry, the test before, is no merit
+  function on a soft mode: in the folded array's cold start (prestretch -0.2,
+  N = 3, load step 1/8: lambda_min ~1e-7 k_ref, |g|_inf ~2e-10, predicted decreases
+  1e-13 .. 1e-19 E_ref under a rounding bound of 2.3e-13, which V in fact resolved
+  to 3 digits), descent steps on the trust radius raised |g|_inf by ~1 %, each was
+  rejected, and the radius fell 4x a step from 2e-4 to 1e-10 (STEP_TOO_SMALL) with
+  the Newton correction still 1.4e-3. From the same states (and from that minimum
+  displaced 1e-3 along its two softest modes) the trapezoid test converges in 7-45
+  iterations where the gradient test ended STEP_TOO_SMALL; the load path then
+  halved its step into still flatter valleys and hit the iteration limit, so the
+  reference solve failed or not on last-bit changes of the energy kernel.
 * **Convergence** is judged by the Newton correction itself, ||dz||_inf <= tol,
   computed with an unshifted Cholesky factor of the true Hessian at the returned
   point: the correction estimates the distance to the minimum (in units of
@@ -475,15 +489,23 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
             rho = actual / predicted
             accept = rho > _ETA
         else:
-            # Below V's rounding: V cannot judge the step. Accept a full Newton step
-            # of a positive-definite Hessian (the quadratic model is then reliable
-            # and its decrease is below what V can resolve), or any step that lowers
-            # the scaled gradient; V must not rise past its rounding either way.
-            rho = 1.0
+            # Below V's rounding: V cannot judge the step. The gradients can: the
+            # decrease is taken as -(gz + gz_try) . dz / 2 over the chord dz actually
+            # moved (the trapezoid rule, exact for a quadratic V; no cancellation of
+            # |V|), and rho is its ratio to the predicted decrease. A full Newton step of
+            # a positive-definite Hessian is accepted whatever it says (the quadratic
+            # model is then reliable, and near the answer the gradients are at their
+            # own rounding). V must not rise past its rounding either way. (Not the
+            # largest gradient entry: it is no merit function along a soft mode, where a
+            # descent step can raise it; see the module docstring.)
             newton_step = stable and step < 0.999 * radius
-            accept = (actual > -10 * noise and np.all(np.isfinite(g_try)) and
-                      (newton_step or
-                       np.max(np.abs(sc.gradient(g_try))) < np.max(np.abs(gz))))
+            finite = bool(np.all(np.isfinite(g_try)))
+            rho_g = -1.0
+            if finite and predicted > 0:
+                dz = (q_try - q) / sc.s
+                rho_g = -0.5 * _dot(gz + sc.gradient(g_try), dz) / predicted
+            rho = 1.0 if newton_step else rho_g
+            accept = actual > -10 * noise and finite and (newton_step or rho_g > _ETA)
         if rho < 0.25 or not accept:
             radius = 0.25 * min(radius, step)
         elif rho > 0.75 and step > 0.8 * radius:
