@@ -80,16 +80,18 @@ def spacer_error(task: Task, q: np.ndarray) -> float:
 def _time(fn, repeats: int, budget: float = 2.0, min_time: float = 0.05):
     """(median time, last result) of ``fn()``, the same way for every method.
 
-    The first call is a warm-up, not timed (caches, lazily built constants), unless it
-    alone takes more than a tenth of the budget: then it is the one sample. After it, at
-    least ``repeats`` calls and at least ``min_time`` seconds of them (a 10 us solve is
-    timed thousands of times, not 9), at most ``budget`` seconds.
+    The first call is a warm-up, not timed (caches, lazily built constants, a numba
+    compile). A method whose second call alone takes more than a tenth of the budget
+    has that call as its one sample. Otherwise at least ``repeats`` calls and at least
+    ``min_time`` seconds of them (a 10 us solve is timed thousands of times, not 9), at
+    most ``budget`` seconds.
     """
+    out = fn()
     t0 = time.perf_counter()
     out = fn()
-    first = time.perf_counter() - t0
-    if first > 0.1 * budget:
-        return first, out
+    second = time.perf_counter() - t0
+    if second > 0.1 * budget:
+        return second, out
     times = []
     t_start = time.perf_counter()
     while True:
