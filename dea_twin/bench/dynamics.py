@@ -152,40 +152,49 @@ def work_precision(repeats: int = 3, quick: bool = False) -> list[dict]:
                                 - s_ref))) / scale
     records = []
 
-    def timed(fn, times=repeats):
-        best, out = np.inf, None
-        for _ in range(times):
-            t0 = time.perf_counter()
-            out = fn()
-            best = min(best, time.perf_counter() - t0)
-        return best, out
+    def best_interleaved(runs: dict, rounds: int) -> dict:
+        """{key: (best wall [s], last output)} of ``runs`` {key: fn}. The runs take turns
+        (each round runs every one once), so a slow spell of the shared machine costs
+        each run a sample, not one run all of its samples (seen: a default-rtol point
+        at twice its time, best of 7 back to back)."""
+        best = {k: (np.inf, None) for k in runs}
+        for _ in range(rounds):
+            for k, fn in runs.items():
+                t0 = time.perf_counter()
+                out = fn()
+                best[k] = (min(best[k][0], time.perf_counter() - t0), out)
+        return best
 
     ours = ((1e-3, 1e-4, 1e-5) if quick else (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8))
+    runs = {}
     for scheme in OUR_SCHEMES:
         for rtol in ours:
             opts = integrator.IntegratorOptions(rtol=rtol, stroke_scale=opts_scale, scheme=scheme)
-            integrator.integrate(d, y0, t_out, u, INERTIAL, opts)
-            wall, (raw, _) = timed(lambda: integrator.integrate(d, y0, t_out, u, INERTIAL, opts),
-                                   max(repeats, 3 if quick else 7))
-            s = raw.q[:, d.stroke_index] - twin.reference.reference_y
-            records.append({'method': OUR_SCHEMES[scheme], 'scheme': scheme, 'rtol': rtol,
-                            'wall_s': wall, 'error': float(np.max(np.abs(s - s_ref))) / scale,
-                            'ok': raw.code == 0, 'steps': raw.steps,
-                            'newton': raw.newton_iterations,
-                            'factorisations': raw.factorisations,
-                            'reference_cross_check': cross})
-    for method in ('Radau', 'BDF', 'LSODA'):
-        for rtol in ((1e-2,) if quick else (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6)):
-            wall, sol = timed(lambda: scipy_solve(method, rtol))
-            if sol.success and sol.y.shape[1] == len(t_out):
-                s = sol.y[d.stroke_index].T - twin.reference.reference_y
-                err = float(np.max(np.abs(s - s_ref))) / scale
-            else:
-                err = float('nan')
-            records.append({'method': f'solve_ivp {method}', 'rtol': rtol, 'wall_s': wall,
-                            'error': err, 'ok': bool(sol.success),
-                            'f_evaluations': int(sol.nfev), 'jacobians': int(sol.njev),
-                            'reference_cross_check': cross})
+            integrator.integrate(d, y0, t_out, u, INERTIAL, opts)        # warm-up
+            runs[scheme, rtol] = (lambda o=opts: integrator.integrate(d, y0, t_out, u,
+                                                                      INERTIAL, o))
+    for (scheme, rtol), (wall, (raw, _)) in best_interleaved(
+            runs, max(repeats, 3 if quick else 7)).items():
+        s = raw.q[:, d.stroke_index] - twin.reference.reference_y
+        records.append({'method': OUR_SCHEMES[scheme], 'scheme': scheme, 'rtol': rtol,
+                        'wall_s': wall, 'error': float(np.max(np.abs(s - s_ref))) / scale,
+                        'ok': raw.code == 0, 'steps': raw.steps,
+                        'newton': raw.newton_iterations,
+                        'factorisations': raw.factorisations,
+                        'reference_cross_check': cross})
+    runs = {(method, rtol): (lambda m=method, r=rtol: scipy_solve(m, r))
+            for method in ('Radau', 'BDF', 'LSODA')
+            for rtol in ((1e-2,) if quick else (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6))}
+    for (method, rtol), (wall, sol) in best_interleaved(runs, repeats).items():
+        if sol.success and sol.y.shape[1] == len(t_out):
+            s = sol.y[d.stroke_index].T - twin.reference.reference_y
+            err = float(np.max(np.abs(s - s_ref))) / scale
+        else:
+            err = float('nan')
+        records.append({'method': f'solve_ivp {method}', 'rtol': rtol, 'wall_s': wall,
+                        'error': err, 'ok': bool(sol.success),
+                        'f_evaluations': int(sol.nfev), 'jacobians': int(sol.njev),
+                        'reference_cross_check': cross})
     return records
 
 
