@@ -39,8 +39,8 @@ import numpy as np
 from .energy import SceneTerms, band_to_dense
 from .errors import SceneError
 from .geometry import BLOCK, Q_GX, Q_GY, Q_TH
-from .kernels import (JIT_OPTIONS, jit_inline, SCRATCH_ROWS, SCRATCH_X, SPRING_HEADS, SPRING_TAILS, local,
-                      separation)
+from .kernels import (JIT_OPTIONS, SCRATCH_ROWS, SCRATCH_X, SPRING_HEADS, SPRING_TAILS,
+                      jit_inline, local, separation)
 from .sensing import EPS0, annulus_area
 from .solver import Scaling
 from .system import System
