@@ -77,65 +77,98 @@ def spacer_error(task: Task, q: np.ndarray) -> float:
     return float(np.max(np.hypot(*(G - G0).T)))
 
 
-def _time(fn, repeats: int, budget: float = 2.0, min_time: float = 0.05):
-    """(median time, last result) of ``fn()``, the same way for every method.
+ROUNDS = 5     # the methods take turns this many times (see _time_interleaved)
+
+
+@dataclass
+class _Entry:
+    """One point to time: fn() on ``backend`` (None: as set), its line and tolerance."""
+
+    line: Line
+    tol: float
+    fn: object
+    x_of: object
+    ok_of: object
+    backend: str | None = None
+
+
+def _call(entry: _Entry):
+    old = kernels.set_backend(entry.backend) if entry.backend else None
+    try:
+        return entry.fn()
+    finally:
+        if old:
+            kernels.set_backend(old)
+
+
+def _time_interleaved(entries: list[_Entry], repeats: int, budget: float = 2.0,
+                      min_time: float = 0.05) -> list[tuple[float, object]]:
+    """(median time, last result) of every entry, the same way for every method.
 
     The first call is a warm-up, not timed (caches, lazily built constants, a numba
     compile). A method whose second call alone takes more than a tenth of the budget
-    has that call as its one sample. Otherwise at least ``repeats`` calls and at least
-    ``min_time`` seconds of them (a 10 us solve is timed thousands of times, not 9), at
-    most ``budget`` seconds.
+    has that call as its one sample. The others get at least ``repeats`` calls and at
+    least ``min_time`` seconds of them (a 10 us solve is timed thousands of times, not
+    9), split into ROUNDS batches, and the methods take turns batch by batch: a slow
+    spell of the shared machine then lands in one batch of each method, which the
+    median over all calls discards, instead of in all the calls of one method (seen:
+    one hybr point at 4x its neighbours, the headline ratio with it).
     """
-    out = fn()
-    t0 = time.perf_counter()
-    out = fn()
-    second = time.perf_counter() - t0
-    if second > 0.1 * budget:
-        return second, out
-    times = []
-    t_start = time.perf_counter()
-    while True:
+    times: list[list[float]] = []
+    results, batch = [], []
+    for e in entries:
+        _call(e)
         t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-        elapsed = time.perf_counter() - t_start
-        if (len(times) >= repeats and elapsed >= min_time) or elapsed > budget:
-            break
-    return statistics.median(times), out
+        results.append(_call(e))
+        t1 = time.perf_counter() - t0
+        times.append([t1])
+        slow = t1 > 0.1 * budget
+        batch.append(0 if slow else
+                     max(1, int(np.ceil(max(repeats * t1, min_time) / (ROUNDS * t1)))))
+    for _ in range(ROUNDS):
+        for i, e in enumerate(entries):
+            if not batch[i]:
+                continue
+            old = kernels.set_backend(e.backend) if e.backend else None
+            try:
+                for _ in range(batch[i]):
+                    t0 = time.perf_counter()
+                    results[i] = e.fn()
+                    times[i].append(time.perf_counter() - t0)
+            finally:
+                if old:
+                    kernels.set_backend(old)
+    return [(statistics.median(t[1:] if len(t) > 1 else t), r)
+            for t, r in zip(times, results)]
 
 
 def run_task(task: Task, repeats: int, quick: bool) -> list[Line]:
     E, q0, twin = task.energy, task.q0, task.twin
     s = twin.scene
-    lines = []
+    lines: list[Line] = []
+    entries: list[_Entry] = []
 
-    def add(line, tol, fn, x_of, ok_of):
-        t, out = _time(fn, repeats)
-        line.tol.append(tol)
-        line.time.append(t)
-        line.error.append(spacer_error(task, x_of(out)))
-        line.ok.append(bool(ok_of(out)))
+    def add(line, tol, fn, x_of, ok_of, backend=None):
+        entries.append(_Entry(line, tol, fn, x_of, ok_of, backend))
 
     ms = twin.max_step
     L = Line('dea_twin full (compiled)')
     for tol in TOLS:
-        add(L, tol, lambda: fidelity.solve_full(E, q0, tol=tol, max_iter=100, max_step=ms),
+        add(L, tol, lambda tol=tol: fidelity.solve_full(E, q0, tol=tol, max_iter=100,
+                                                         max_step=ms),
             lambda r: r.x, lambda r: r.ok)
     lines.append(L)
     L = Line('dea_twin full (numpy backend)')
-    old = kernels.set_backend('numpy')
-    try:
-        for tol in TOLS:
-            add(L, tol, lambda: minimize(E, q0, tol=tol, max_iter=100, max_step=ms),
-                lambda r: r.x, lambda r: r.ok)
-    finally:
-        kernels.set_backend(old)
+    for tol in TOLS:
+        add(L, tol, lambda tol=tol: minimize(E, q0, tol=tol, max_iter=100, max_step=ms),
+            lambda r: r.x, lambda r: r.ok, 'numpy')
     lines.append(L)
     for level in ('reduced', 'auto'):
         L = Line(f'dea_twin {level}')
         for tol in TOLS:
             opts = twin.options.replace(tol=tol, fidelity=level)
-            add(L, tol, lambda: twin.solver.solve(twin.system, E, q0, opts, twin.reference.q),
+            add(L, tol, lambda o=opts: twin.solver.solve(twin.system, E, q0, o,
+                                                         twin.reference.q),
                 lambda r: r.x, lambda r: r.ok)
         lines.append(L)
     L = Line('dea_twin linear (1 tangent step)')
@@ -152,31 +185,34 @@ def run_task(task: Task, repeats: int, quick: bool) -> list[Line]:
         if j is None and quick and E.n > 200:
             continue
         L = Line(label)
-        old = kernels.set_backend(backend) if backend else None
-        try:
-            for tol in tols:
-                add(L, tol, lambda: so.root(grad, q0, jac=j, method='hybr',
-                                            options={'xtol': tol}),
-                    lambda r: r.x, lambda r: r.success)
-        finally:
-            if old:
-                kernels.set_backend(old)
+        for tol in tols:
+            add(L, tol, lambda tol=tol, j=j: so.root(grad, q0, jac=j, method='hybr',
+                                                     options={'xtol': tol}),
+                lambda r: r.x, lambda r: r.success, backend)
         lines.append(L)
     f = lambda q: E.value(q)  # noqa: E731
     if E.n <= 300:
         L = Line('minimize trust-exact, analytic H')
         for tol in tols:
-            add(L, tol, lambda: so.minimize(f, q0, jac=grad, hess=jac, method='trust-exact',
-                                            options={'gtol': tol * 1e3, 'maxiter': 200}),
+            add(L, tol, lambda tol=tol: so.minimize(f, q0, jac=grad, hess=jac,
+                                                    method='trust-exact',
+                                                    options={'gtol': tol * 1e3,
+                                                             'maxiter': 200}),
                 lambda r: r.x, lambda r: r.success)
         lines.append(L)
     L = Line('minimize L-BFGS-B')
     for tol in tols:
-        add(L, tol, lambda: so.minimize(f, q0, jac=grad, method='L-BFGS-B',
-                                        options={'gtol': tol * 1e3, 'ftol': tol * 1e-3,
-                                                 'maxiter': 300 if quick else 2000}),
+        add(L, tol, lambda tol=tol: so.minimize(f, q0, jac=grad, method='L-BFGS-B',
+                                                options={'gtol': tol * 1e3,
+                                                         'ftol': tol * 1e-3,
+                                                         'maxiter': 300 if quick else 2000}),
             lambda r: r.x, lambda r: r.success)
     lines.append(L)
+    for e, (t, out) in zip(entries, _time_interleaved(entries, repeats)):
+        e.line.tol.append(e.tol)
+        e.line.time.append(t)
+        e.line.error.append(spacer_error(task, e.x_of(out)))
+        e.line.ok.append(bool(e.ok_of(out)))
     return lines
 
 
