@@ -697,9 +697,16 @@ def _hermite_weights(th, hh):
 @_jit
 def _hermite(seg, t0, t1, t, n, N, q, v, e, Q):
     """The state at t in [t0, t1] on a step packed by :func:`_pack_end` (seg (2, 3 n + 15 N)):
-    q, e and Q quintic Hermite, q' the derivative of q's, as the integrator's output."""
+    the integrator's own output (:func:`_hermite_at`)."""
     hh = t1 - t0
-    th = (t - t0) / hh
+    _hermite_at(seg, (t - t0) / hh, hh, n, N, q, v, e, Q)
+
+
+@kernels.jit_inline
+def _hermite_at(seg, th, hh, n, N, q, v, e, Q):
+    """The state at th = (t - t0) / hh in [0, 1] of a step of length hh packed by
+    :func:`_pack_end` (seg (2, 3 n + 15 N)): q, e and Q quintic Hermite, q' the derivative
+    of q's."""
     H0, H1, H2, H3, H4, H5, D0, D1, D2, D4, D5 = _hermite_weights(th, hh)
     a, b = seg[0], seg[1]
     hq = hh * hh
@@ -800,14 +807,15 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
     Ws = np.empty((N, 5))         # scratch of the stage functions
     cols = np.empty(5, np.int64)
     vals = np.empty(5)
-    sc = np.empty((kernels.SCRATCH_ROWS, 11))
+    sc = kernels.local_scratch()
     Se = np.zeros((2, N, 4))      # e'' at the start (0) and the end (1) of the step (inertial)
     SQ = np.zeros((2, N))         # Q'' likewise
+    ends = np.empty((2, 3 * n + 15 * N))  # the step's ends, packed (_pack_end), for outputs
     factor = np.zeros(1, np.int64)  # 1: (bT, dinv) hold the factor of the tangent at c
     eta = np.ones(1)              # the Newton contraction eta = rate / (1 - rate)
     work = (L, UX, UY, UT, C, vde, kw, l0w, et, g, Hz, z, rhs, Yq, Yv, Fv, Ye, Fe, YQ, FQ, Ya,
             DV, Pw, Wp, psq, psv, pse, psQ, eq, ev, ee, eQ, left_prev, sa_prev, qrate, Wq, Ws,
-            cols, vals, sc, Se, SQ, factor, eta)
+            cols, vals, sc, Se, SQ, ends, factor, eta)
     return _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixed,
                   newton_tol, max_newton, max_steps, gde, taude, crossed, energy, out_q, out_v,
                   out_e, out_Q, out_E, stats, TA, TE, TC, TORDER, expo, overshoot, seg, mem,
@@ -834,7 +842,7 @@ def _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixe
     gam = TA[S - 1, S - 1]
     (L, UX, UY, UT, C, vde, kw, l0w, et, g, Hz, z, rhs, Yq, Yv, Fv, Ye, Fe, YQ, FQ, Ya, DV, Pw,
      Wp, psq, psv, pse, psQ, eq, ev, ee, eQ, left_prev, sa_prev, qrate, Wq, Ws, cols, vals, sc,
-     Se, SQ, factor, eta) = work
+     Se, SQ, ends, factor, eta) = work
 
     for j in range(n):
         Yq[0, j] = q[j]
@@ -1053,29 +1061,20 @@ def _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixe
                           SQ[1])
         # -- outputs in (t, t_new]
         t_lim = t_event if event >= 0 else t_new
+        packed = False
         while k_out < T and t_out[k_out] <= t_lim + 1e-12 * hh:
             th = (t_out[k_out] - t) / hh
             if th > 1.0:
                 th = 1.0
             if level == 0:
-                # q, e, Q: quintic Hermite (values, first and second derivatives at both
-                # ends, O(h^6)); q' the derivative of q's
-                H0, H1, H2, H3, H4, H5, D0, D1, D2, D4, D5 = _hermite_weights(th, hh)
-                hq = hh * hh
-                for j in range(n):
-                    out_q[k_out, j] = (H0 * q[j] + H1 * hh * v[j] + H2 * hq * Fv[0, j]
-                                       + H3 * Yq[sl, j] + H4 * hh * Yv[sl, j]
-                                       + H5 * hq * Fv[sl, j])
-                    out_v[k_out, j] = (D0 * (q[j] - Yq[sl, j]) + D1 * v[j] + D2 * Fv[0, j]
-                                       + D4 * Yv[sl, j] + D5 * Fv[sl, j])
-                for i in range(N):
-                    for k in range(4):
-                        out_e[k_out, i, k] = (H0 * e[i, k] + H1 * hh * Fe[0, i, k]
-                                              + H2 * hq * Se[0, i, k] + H3 * Ye[sl, i, k]
-                                              + H4 * hh * Fe[sl, i, k] + H5 * hq * Se[1, i, k])
-                    out_Q[k_out, i] = (H0 * Q[i] + H1 * hh * FQ[0, i] + H2 * hq * SQ[0, i]
-                                       + H3 * YQ[sl, i] + H4 * hh * FQ[sl, i]
-                                       + H5 * hq * SQ[1, i])
+                if not packed:
+                    # the step's ends: (q, q', q'', e, e', e'', Q, Q', Q'') at t and t_new
+                    _pack_end(ends[0], q, v, Fv[0], e, Fe[0], Se[0], Q, FQ[0], SQ[0])
+                    _pack_end(ends[1], Yq[sl], Yv[sl], Fv[sl], Ye[sl], Fe[sl], Se[1], YQ[sl],
+                              FQ[sl], SQ[1])
+                    packed = True
+                _hermite_at(ends, th, hh, n, N, out_q[k_out], out_v[k_out], out_e[k_out],
+                            out_Q[k_out])
             else:
                 for j in range(n):
                     out_q[k_out, j] = Yq[sl, j]
@@ -1091,10 +1090,10 @@ def _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixe
                                if level == 0 else energy[1] + th * dW)
             k_out += 1
         if overshoot and k_out == T:
-            # the last step's ends: (q, q', q'', e, e', e'', Q, Q', Q'') at t and at t_new
-            _pack_end(seg[0], q, v, Fv[0], e, Fe[0], Se[0], Q, FQ[0], SQ[0])
-            _pack_end(seg[1], Yq[sl], Yv[sl], Fv[sl], Ye[sl], Fe[sl], Se[1], YQ[sl], FQ[sl],
-                      SQ[1])
+            # the last step's ends (packed for its outputs: overshoot is inertial)
+            for m in range(ends.shape[1]):
+                seg[0, m] = ends[0, m]
+                seg[1, m] = ends[1, m]
             stats[S_T_START] = t
             stats[S_T_END] = t_new
         if event >= 0:
