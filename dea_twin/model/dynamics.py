@@ -39,8 +39,8 @@ import numpy as np
 from .energy import SceneTerms, band_to_dense
 from .errors import SceneError
 from .geometry import BLOCK, Q_GX, Q_GY, Q_TH
-from .kernels import (JIT_OPTIONS, SCRATCH_ROWS, SCRATCH_X, SPRING_HEADS, SPRING_TAILS,
-                      jit_inline, local, separation)
+from .kernels import (JIT_OPTIONS, SCRATCH_X, SPRING_HEADS, SPRING_TAILS, jit_inline, local,
+                      local_scratch, separation)
 from .sensing import EPS0, annulus_area
 from .solver import Scaling
 from .system import System
@@ -308,7 +308,7 @@ def _lengths(q, P, L):
     UX = np.empty((N, 5))
     UY = np.empty((N, 5))
     UT = np.empty((N, 5))
-    _segments(q, P, L, UX, UY, UT, np.empty((SCRATCH_ROWS, 11)))
+    _segments(q, P, L, UX, UY, UT, local_scratch())
 
 
 @_inline
@@ -389,7 +389,7 @@ def _length_gradients(q, P, G):
     UX = np.empty((N, 5))
     UY = np.empty((N, 5))
     UT = np.empty((N, 5))
-    _segments(q, P, L, UX, UY, UT, np.empty((SCRATCH_ROWS, 11)))
+    _segments(q, P, L, UX, UY, UT, local_scratch())
     cols = np.empty(5, np.int64)
     vals = np.empty(5)
     for i in range(N):
@@ -502,7 +502,7 @@ def _capacitance_rate(q, v, P, out):
     UX = np.empty((N, 5))
     UY = np.empty((N, 5))
     UT = np.empty((N, 5))
-    _segments(q, P, L, UX, UY, UT, np.empty((SCRATCH_ROWS, 11)))
+    _segments(q, P, L, UX, UY, UT, local_scratch())
     C = np.empty(N)
     cols = np.empty(5, np.int64)
     vals = np.empty(5)

@@ -199,13 +199,14 @@ def _newton_answer(status: int, q: np.ndarray, HzT: np.ndarray, out: np.ndarray)
 
 def _work(n: int) -> tuple:
     """Work array of :func:`_newton_short` and :func:`_newton_command` for n = 9 N - 2
-    coordinates, kept per thread (as :func:`_scratch`): (work (29 n + 7 + 5 N + 11
-    SCRATCH_ROWS,), its entries 29 n .. 29 n + 7, the solve's outputs). One array, not
-    four: numba's dispatch costs ~0.05 us per array argument."""
+    coordinates, kept per thread (as :func:`_scratch`): (work, its slice of the solve's
+    outputs; layout: :func:`_work_layout`). One array, not four: numba's dispatch costs
+    ~0.05 us per array argument."""
     buf = getattr(_local, 'short', None)
     if buf is None or buf[2] != n:
-        work = np.empty(29 * n + 7 + 5 * ((n + 2) // 9) + 11 * SCRATCH_ROWS)
-        buf = _local.short = (work, work[29 * n:29 * n + 7], n)
+        o_out, _, _, size = _work_layout(n)
+        work = np.empty(size)
+        buf = _local.short = (work, work[o_out:o_out + 7], n)
     return buf[0], buf[1]
 
 
@@ -347,12 +348,24 @@ SCRATCH_X, SCRATCH_G, SCRATCH_L, SCRATCH_H = 0, 1, 2, 3
 SCRATCH_ROWS = 14
 
 
-def local_scratch() -> np.ndarray:
+@_jit
+def local_scratch():
     """The small work array (SCRATCH_ROWS, 11) of :func:`_evaluate`, :func:`_cholesky` and
     the time response's segment loops, allocated once by the outermost call: those
     kernels are compiled without numba's reference counts (:data:`BORROWED_OPTIONS`) and
     cannot allocate."""
     return np.empty((SCRATCH_ROWS, 11))
+
+
+@jit_inline
+def _work_layout(n):
+    """Offsets into :func:`_work`'s array for n = 9 N - 2 coordinates: (the solve's outputs
+    (7,), the command's stiffness table (N, 5), :func:`local_scratch`, the size); before
+    the outputs, W (7, n) and B (2, n, 11) of :func:`_newton_short`."""
+    o_out = 29 * n
+    o_k = o_out + 7
+    o_sc = o_k + 5 * ((n + 2) // 9)
+    return o_out, o_k, o_sc, o_sc + 11 * SCRATCH_ROWS
 
 
 @jit_inline
@@ -704,9 +717,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
             b_try, sc):
     # Hz: (n, 11) transposed scaled band, filled at the returned point. g .. b_try: work
     # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read; sc: see
-    # local_scratch. The band
-    # is factorised in place (a smaller working set than a separate factor). pins: indices
-    # of coordinates held at their q0 values (see _pin).
+    # local_scratch. The band is factorised in place (a smaller working set than a
+    # separate factor). pins: indices of coordinates held at their q0 values (see _pin).
     n = q.shape[0]
     V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band, sc)
     evaluations = 1
@@ -963,17 +975,16 @@ def _largest_move(a, b, w):
 def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_iter, max_step,
                   has_frame, has_gravity, work, Hz):
     """:func:`_newton` from q = q0 (q: the answer), with its constants and work arrays in
-    a few arrays (T: see Packed; work: see _work, W (7, n) | B (2, n, 11) | out (7,) |
-    the command's stiffness table (N, 5) | local_scratch): the same computation, a third
+    a few arrays (T: see Packed; work: see _work_layout): the same computation, a third
     of the arguments to dispatch; out[6] = the largest move max_j |q_j - q0_j| / s_j."""
     n = q.shape[0]
     for j in range(n):
         q[j] = q0[j]
+    o_out, _, o_sc, size = _work_layout(n)
     W = work[:7 * n].reshape((7, n))
-    B = work[7 * n:29 * n].reshape((2, n, 11))
-    out = work[29 * n:29 * n + 7]
-    o = 29 * n + 7 + 5 * ((n + 2) // 9)
-    sc = work[o:o + 11 * SCRATCH_ROWS].reshape((SCRATCH_ROWS, 11))
+    B = work[7 * n:o_out].reshape((2, n, 11))
+    out = work[o_out:o_out + 7]
+    sc = work[o_sc:size].reshape((SCRATCH_ROWS, 11))
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, T[:, 0:5],
                      T[:, 5], T[:, 6:8], T[:, 8], T[:, 9:11], gg, clamp, has_frame,
                      has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3], W[4], W[5],
@@ -1002,7 +1013,8 @@ def _newton_command(a, C, q0, q, tol, max_iter, max_step, work, Hz):
     o += 2 * n + 2
     drop, e_ref, norm_scale = C[o], C[o + 1], C[o + 2]
     has_frame, has_gravity = C[o + 3] != 0.0, C[o + 4] != 0.0
-    k = work[29 * n + 7:29 * n + 7 + 5 * N].reshape((N, 5))
+    _, o_k, o_sc, _ = _work_layout(n)
+    k = work[o_k:o_sc].reshape((N, 5))
     for i in range(N):
         for t in range(5):
             k[i, t] = k0[i, t]
