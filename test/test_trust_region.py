@@ -272,3 +272,5 @@ def test_soft_mode_below_the_rounding_of_v_converges():
             assert r.ok, (k, delta, r.message, r.iterations)
             assert r.iterations <= 50
             assert np.max(np.abs((r.x - base.x) / sc.s)) <= 1e-6
+            # a minimum by LAPACK's own eigenvalues, not the solver's Cholesky certificate
+            assert np.linalg.eigvalsh(band_to_dense(energy.hessian_band(r.x)))[0] > 0
