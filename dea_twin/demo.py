@@ -18,6 +18,7 @@ import sys
 
 from .cli.solve import format_table
 from .model.scene import load_scene
+from .model import warmup
 from .model.studies import STUDIES
 from .model.twin import Twin
 
@@ -49,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
 
     out = ROOT / 'out'
     out.mkdir(exist_ok=True)
+    warmed = warmup.warm()
+    print(f'compiled code ready in {warmed.total:.1f} s (numba, cache {warmed.cache}); '
+          'the solve times below do not include it')
     scene = load_scene(DEFAULT_SCENE)
     twin = Twin(scene)
     print(f'== {DEFAULT_SCENE.relative_to(ROOT)}: N = {scene.n}, {9 * scene.n - 2} coordinates')

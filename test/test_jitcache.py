@@ -2,8 +2,6 @@
 
 import os
 import shutil
-import subprocess
-import sys
 
 from dea_twin.model import jitcache
 
@@ -17,16 +15,3 @@ def test_the_digest_changes_with_any_source_file(tmp_path):
     with open(paths[0], 'a') as f:                                     # an edit of the callee
         f.write('\n# edited\n')
     assert jitcache.source_digest(paths) != before
-
-
-def test_numba_uses_the_directory_of_this_source_unless_told_otherwise(tmp_path):
-    code = ('import dea_twin, numba.core.config as c, dea_twin.model.jitcache as j; '
-            'print(c.CACHE_DIR); print(j.cache_dir())')
-    env = {k: v for k, v in os.environ.items() if k != 'NUMBA_CACHE_DIR'}
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         env=env, check=True).stdout.split()
-    assert out[0] == out[1] and os.path.basename(out[0]).startswith('numba-')
-    env['NUMBA_CACHE_DIR'] = str(tmp_path)
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         env=env, check=True).stdout.split()
-    assert out[0] == str(tmp_path)

@@ -249,7 +249,7 @@ def mirror_pins(energy: Energy) -> np.ndarray:
         symmetric = N % 2 == 1 and all(
             np.array_equal(v, v[::-1]) for key in KEYS if key.shape in (TAXEL, JUNCTION)
             for v in [np.asarray(getattr(scene, key.name))] if v.dtype.kind == 'f')
-        m.mirror_pins = (np.array([BLOCK * (N // 2) + Q_TH], dtype=np.int64) if symmetric
+        m.mirror_pins = (kernels.pins(BLOCK * (N // 2) + Q_TH) if symmetric
                          else kernels.NO_PINS)
     if not len(m.mirror_pins):
         return kernels.NO_PINS

@@ -59,6 +59,18 @@ if _backend not in BACKENDS or (_backend == 'numba' and not HAVE_NUMBA):
 # command of newton_solve_command leaves a DE without stiffness (s a_i >= 1), not solved.
 CONVERGED, FALLBACK, NOT_FINITE, SOFTENED_AWAY = 0, -1, 4, -2
 NO_PINS = np.empty(0, dtype=np.int64)
+# Read-only, as numba freezes it where a compiled caller names it: every pins array
+# (this one and fidelity's mirror pins) then has one type, so the Newton kernels compile
+# once, not once per writeable flag (measured: 2 more specialisations, ~12 s of a cold
+# compile under load).
+NO_PINS.setflags(write=False)
+
+
+def pins(*coordinates: int) -> np.ndarray:
+    """The coordinates a Newton step holds fixed, (k,) int64, read-only like NO_PINS."""
+    out = np.array(coordinates, dtype=np.int64)
+    out.setflags(write=False)
+    return out
 # A Cholesky pivot below PIVOT_FLOOR times the largest diagonal entry is rounding, not
 # curvature: the matrix is singular to float64 (a neutral mode), not positive definite.
 # Every positive-definiteness test of the project (here and in solver.py) uses it.
