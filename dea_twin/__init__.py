@@ -14,4 +14,13 @@ from .model import (CommandError, DeaTwinError, EquilibriumError, Modes, PullInE
 __version__ = '0.1.0'
 __all__ = ['CommandError', 'DeaTwinError', 'EquilibriumError', 'Modes', 'PullInError', 'Scene',
            'SceneError', 'SolveOptions', 'SolveResult', 'State', 'Status', 'Trajectory', 'Twin',
-           'load_scene', 'minimize']
+           'fit', 'load_scene', 'minimize']
+
+
+def __getattr__(name: str):
+    """``dea_twin.fit`` (dea_twin/calibration), imported on first use: it brings in
+    scipy.optimize, which a solve or a node does not need."""
+    if name == 'fit':
+        from .calibration import fit
+        return fit
+    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')

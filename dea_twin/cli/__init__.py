@@ -30,6 +30,7 @@ COMMANDS = {
     'simulate': ('simulate', 'the time response of a scene to a held command (CSV and figure)'),
     'modes': ('modes', 'the undamped modes of a scene (table and mode-shape figure)'),
     'bode': ('bode', 'frequency response voltage -> stroke from the linearisation (checked)'),
+    'fit': ('fit', 'fit scene keys to measurements of a device (estimates, errors, identifiability)'),
     'warmup': ('warmup', 'compile every kernel into the cache once (run after an install)'),
 }
 
