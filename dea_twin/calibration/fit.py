@@ -249,6 +249,14 @@ class Problem:
         ref = twin.reference
         dq_ref = dq_dx(ref.activation, ref.voltage, q_ref)
         blocks = {name: np.empty((self.data.rows, self.scene.n, len(self.free))) for name in self.used}
+        # The outputs at fixed q read a few keys only (radius, lengths, permittivity,
+        # thickness): a parameter whose +-h systems give bitwise the same outputs at the
+        # first row enters them nowhere, and its fixed-q term is skipped (a stiffness fit
+        # spent 40 % of its time computing zeros).
+        reads = [not all(np.array_equal(u, v) for u, v in zip(
+                     _outputs_at(sp, states[0].q, q_ref).values(),
+                     _outputs_at(sm, states[0].q, q_ref).values()))
+                 for sp, sm in zip(plus, minus)]
         for k, st in enumerate(states):
             dq = dq_dx(st.activation, st.voltage, st.q)
             for j, (sp, sm, h) in enumerate(zip(plus, minus, steps)):
@@ -256,10 +264,12 @@ class Problem:
                 e = 1e-3 * h
                 a = _outputs_at(system, st.q + e * dq[:, j], q_ref + e * dq_ref[:, j])
                 b = _outputs_at(system, st.q - e * dq[:, j], q_ref - e * dq_ref[:, j])
-                c = _outputs_at(sp, st.q, q_ref)
-                d = _outputs_at(sm, st.q, q_ref)
                 for name in self.used:
-                    blocks[name][k, :, j] = (a[name] - b[name]) / (2 * e) + (c[name] - d[name]) / (2 * h)
+                    blocks[name][k, :, j] = (a[name] - b[name]) / (2 * e)
+                if reads[j]:
+                    c, d = _outputs_at(sp, st.q, q_ref), _outputs_at(sm, st.q, q_ref)
+                    for name in self.used:
+                        blocks[name][k, :, j] += (c[name] - d[name]) / (2 * h)
         return np.vstack([(blocks[name] / self.sigma[name]).reshape(-1, len(self.free))
                           for name in self.used])
 
@@ -321,11 +331,11 @@ def _verdict(J: np.ndarray, x: np.ndarray, free: tuple[FreeParameter, ...]):
         if math.isfinite(rel) and rel > MAX_RELATIVE_ERROR:
             undetermined = True
             warnings.append(f'{p.name}: standard error {100 * rel:.0f} % of its value')
-    for i in range(len(free)):
-        for j in range(i + 1, len(free)):
-            if abs(corr[i, j]) > MAX_CORRELATION:    # a note: small errors still fix both
-                warnings.append(f'{free[i].name} and {free[j].name} are correlated '
-                                f'{corr[i, j]:+.4f}')
+    pairs = [f'{free[i].name}~{free[j].name} {corr[i, j]:+.4f}'
+             for i in range(len(free)) for j in range(i + 1, len(free))
+             if abs(corr[i, j]) > MAX_CORRELATION]
+    if pairs:                   # a note: small standard errors still fix both of a pair
+        warnings.append(f'strongly correlated (|r| > {MAX_CORRELATION}): ' + ', '.join(pairs))
     return cov, corr, not undetermined, tuple(warnings)
 
 
@@ -388,7 +398,7 @@ def fit(scene: Scene, data: FitData, free, sigma: Mapping[str, float], *,
                         max_nfev=max_nfev)
     outputs = problem.predict(sol.x)[0]
     r = problem.residuals(outputs)
-    J = problem.jacobian(sol.x)
+    J = sol.jac                          # at sol.x (a linear loss: not modified)
     cov, corr, identifiable, warnings = _verdict(J, sol.x, params)
     se_x = np.sqrt(np.diag(cov))
     estimates = {p.name: p.from_x(xi) for p, xi in zip(params, sol.x)}

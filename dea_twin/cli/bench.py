@@ -107,6 +107,11 @@ def run(args: argparse.Namespace) -> int:
     report['dynamics'] = dyn_bench.measure(quick, args.output, ros=not args.no_latency)
     dyn_md = '\n' + dyn_bench.markdown(report['dynamics'], dyn_rtol)
 
+    # -- calibration (issue 23; dea_twin/bench/fit.py) ----------------------------------
+    from ..bench import fit as fit_bench
+    report['fit'] = fit_bench.measure(quick)
+    fit_md = '\n' + fit_bench.markdown(report['fit'])
+
     # -- targets -------------------------------------------------------------------------
     nominal = summary[next(iter(summary))]
     targets = _targets(nominal, rows, sl_u, lat)
@@ -114,12 +119,13 @@ def run(args: argparse.Namespace) -> int:
                                                     nominal)] if t]
     targets += coldstart.targets(report['coldstart']['cold'])
     targets += dyn_bench.targets(report['dynamics'], dyn_rtol)
+    targets += fit_bench.targets(report['fit'])
     cold_md = '\n' + coldstart.markdown(report['coldstart'])   # after update_target's rows
     report['targets'] = targets
     report['elapsed_s'] = time.perf_counter() - t_start
 
     text = (_markdown(report, wp_md, rows, sl_u, sl_s, lat, targets, quick) + cold_md + study_md
-            + dyn_md)
+            + dyn_md + fit_md)
     with open(os.path.join(args.output, 'BENCHMARKS.md'), 'w') as f:
         f.write(text)
     if args.json:
