@@ -72,10 +72,10 @@ def step_data(seed: int = 1):
     return scene, data, dict(STEP_DEVICE)
 
 
-def _timed(scene, data, free: str, sigma: dict, truth: dict) -> dict:
+def _timed(scene, data, free: str, sigma: dict, truth: dict, repeats: int = REPEATS) -> dict:
     from ..calibration import fit
     times, first = [], None
-    for _ in range(REPEATS):
+    for _ in range(repeats):
         t0 = time.perf_counter()
         r = fit(scene, data, free, sigma)
         times.append(time.perf_counter() - t0)
@@ -91,11 +91,13 @@ def _timed(scene, data, free: str, sigma: dict, truth: dict) -> dict:
 def measure(quick: bool = False) -> dict:
     from ..model import warmup
     warmup.warm()
+    repeats = 1 if quick else REPEATS
     scene, data, truth = static_data()
-    static = _timed(scene, data, 'de_stiffness:per_taxel,silicone_stiffness', SIGMA, truth)
+    static = _timed(scene, data, 'de_stiffness:per_taxel,silicone_stiffness', SIGMA, truth,
+                    repeats)
     scene, data, truth = step_data()
-    step = _timed(scene, data, 'mass_damping,de_damping', STEP_SIGMA, truth)
-    return {'static': static, 'step': step}
+    step = _timed(scene, data, 'mass_damping,de_damping', STEP_SIGMA, truth, repeats)
+    return {'static': static, 'step': step, 'repeats': repeats}
 
 
 def targets(rec: dict) -> list[dict]:
@@ -116,7 +118,7 @@ def markdown(rec: dict) -> str:
          'The worked example of README.md, "Calibrate the twin to your array": data made by '
          'the twin at a device scene, seeded noise (strokes 0.1 um, capacitance 10 fF; the '
          'step response 20 nm), fitted from the nominal values. Median of '
-         f'{REPEATS} fits.\n',
+         f"{rec['repeats']} fits.\n",
          '| fit | rows | free | wall [s] | evaluations / Jacobians | chi2_reduced | '
          'identifiable |', '|---|---:|---|---:|---:|---:|---|']
     for key in ('static', 'step'):

@@ -107,6 +107,13 @@ def run(args: argparse.Namespace) -> int:
     report['dynamics'] = dyn_bench.measure(quick, args.output, ros=not args.no_latency)
     dyn_md = '\n' + dyn_bench.markdown(report['dynamics'], dyn_rtol)
 
+    # -- compiling (issue 17; dea_twin/bench/compile.py) ---------------------------------
+    from ..bench import compile as compile_bench
+    compile_md = ''
+    if not quick:                   # a cold compile of every path: a minute or two
+        report['compile'] = compile_bench.measure()
+        compile_md = '\n' + compile_bench.markdown(report['compile'])
+
     # -- calibration (issue 23; dea_twin/bench/fit.py) ----------------------------------
     from ..bench import fit as fit_bench
     report['fit'] = fit_bench.measure(quick)
@@ -120,12 +127,14 @@ def run(args: argparse.Namespace) -> int:
     targets += coldstart.targets(report['coldstart']['cold'])
     targets += dyn_bench.targets(report['dynamics'], dyn_rtol)
     targets += fit_bench.targets(report['fit'])
+    if 'compile' in report:
+        targets += compile_bench.targets(report['compile'])
     cold_md = '\n' + coldstart.markdown(report['coldstart'])   # after update_target's rows
     report['targets'] = targets
     report['elapsed_s'] = time.perf_counter() - t_start
 
     text = (_markdown(report, wp_md, rows, sl_u, sl_s, lat, targets, quick) + cold_md + study_md
-            + dyn_md + fit_md)
+            + dyn_md + fit_md + compile_md)
     with open(os.path.join(args.output, 'BENCHMARKS.md'), 'w') as f:
         f.write(text)
     if args.json:
