@@ -349,3 +349,59 @@ def test_recover_a_killed_bag_written_by_another_writer_with_old_qos(tmp_path):
     doc = yaml.safe_load((fixed / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert doc['topics_with_message_count'][0]['topic_metadata']['offered_qos_profiles'][0][
         'history'] == 'unknown'
+
+
+def _stamped(values, sec: int, nanosec: int) -> bytes:
+    """A ~/strokes_stamped message (JointState, position = the values), by rosbags' CDR."""
+    import numpy as np
+    stamp = TS.types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec)
+    hdr = TS.types['std_msgs/msg/Header'](stamp=stamp, frame_id='dea_array')
+    m = TS.types[JS](header=hdr, name=[f'taxel_{i + 1}' for i in range(len(values))],
+                     position=np.array(values, dtype=float), velocity=np.array([], dtype=float),
+                     effort=np.array([], dtype=float))
+    return bytes(TS.serialize_cdr(m, JS))
+
+
+def test_plot_uses_header_stamps_and_finds_the_ringing(tmp_path, capsys):
+    """Issue 19: a 1 kHz step response whose messages a loaded recorder received in bursts
+    (every 20 ms, 20 steps at once) rings at 106.8 Hz by its header stamps. `plot` plots
+    the stamped topic against the stamps (preferring it to ~/strokes, recorded alongside)
+    and says so; the FFT of what it reads peaks within 2 % of 106.8 Hz, while the same
+    trace against log time does not."""
+    import numpy as np
+    from dea_twin.cli.plot import HEADER_TIME, LOG_TIME, read_series
+    f_ring, dt, n = 106.8, 1e-3, 1000
+    sim0 = 40 * 10**9 + 123_000_000                     # simulated time of step 0 [ns]
+    t = np.arange(n) * dt
+    x = 3e-6 * (1 - np.exp(-t / 0.3) * np.cos(2 * np.pi * f_ring * t))
+    with BagWriter(tmp_path / 'step') as w:
+        js = w.add_channel('/twin/strokes_stamped', JS, message_definition(JS), [QOS_B])
+        f64 = w.add_channel('/twin/strokes', F64, message_definition(F64), [QOS_B])
+        for i in range(n):
+            log = T0 + (i // 20 + 1) * 20_000_000 + (i % 20) * 1000     # bursts every 20 ms
+            stamp = sim0 + i * 1_000_000
+            w.write(js, _stamped([x[i], -x[i]], stamp // 10**9, stamp % 10**9), log)
+            w.write(f64, _f64([x[i], -x[i]]), log)
+    s = read_series(str(tmp_path / 'step'))['strokes']
+    assert s.time == HEADER_TIME and s.values.shape == (n, 2)
+    assert np.allclose(s.t, t, rtol=0, atol=1e-12)     # from the stamps, not the log times
+
+    def peak(times, values):
+        grid = np.arange(0.0, times[-1], dt)
+        y = np.interp(grid, times, values) - values.mean()
+        spec = np.abs(np.fft.rfft(y * np.hanning(len(y))))
+        return np.fft.rfftfreq(len(y), dt)[np.argmax(spec[5:]) + 5]
+    assert abs(peak(s.t, s.values[:, 0]) - f_ring) < 0.02 * f_ring
+    logs = np.array([((i // 20 + 1) * 20_000_000 + (i % 20) * 1000) / 1e9 for i in range(n)])
+    assert abs(peak(logs - logs[0], x) - f_ring) > 0.02 * f_ring   # what receive time showed
+    from dea_twin.cli import main
+    capsys.readouterr()
+    assert main(['plot', str(tmp_path / 'step'), '-o', str(tmp_path / 'p.png')]) == 0
+    assert 'strokes (header stamp) ->' in capsys.readouterr().out
+    # without the stamped topic, the log time, said so
+    with BagWriter(tmp_path / 'plain') as w:
+        f64 = w.add_channel('/twin/strokes', F64, message_definition(F64), [QOS_B])
+        for i in range(5):
+            w.write(f64, _f64([i]), T0 + i * 7_000_000)
+    s = read_series(str(tmp_path / 'plain'))['strokes']
+    assert s.time == LOG_TIME and np.allclose(s.t, np.arange(5) * 7e-3)

@@ -45,7 +45,8 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument('--duration', type=float, default=None,
                    help='stop by itself after this many seconds')
     p.add_argument('--overwrite', action='store_true',
-                   help='replace an existing output (a folder only if it holds nothing but a bag)')
+                   help='replace an existing output, only if it is a recording dea-twin wrote '
+                        '(never a link, device, FIFO, or another file or folder)')
 
 
 def check_arguments(args: argparse.Namespace) -> None:

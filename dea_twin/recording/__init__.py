@@ -6,8 +6,10 @@
 - :mod:`.metadata`: the bag metadata (metadata.yaml and the MCAP ``rosbag2`` record);
 - :mod:`.writer`: :class:`RecordingWriter`, one MCAP file, chunks bounded by time and size;
 - :mod:`.bag`: :class:`BagWriter`, a bag folder; :func:`resolve_recording`;
+- :mod:`.mcapio`: the one bounded decoder of MCAP records (every declared size checked
+  against the file, a chunk's decompressed size capped) that every reader uses;
 - :mod:`.reader`: :func:`summarize`, :func:`iter_messages`, :func:`salvage`, also for a
-  truncated file;
+  truncated or damaged file;
 - :mod:`.recover`: :func:`recover`, a killed recording rewritten as a complete bag.
 """
 

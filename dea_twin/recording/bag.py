@@ -13,11 +13,16 @@ from __future__ import annotations
 
 import os
 import shutil
+import stat
 from pathlib import Path
 
+from mcap.records import Header
+
+from ..model.scene import shown
 from .errors import RecordingError
+from .mcapio import MAGIC, CutShort, Framed, open_recording, records
 from .metadata import METADATA_FILE, read_metadata_yaml, write_metadata_yaml
-from .writer import RecordingWriter
+from .writer import LIBRARY, RecordingWriter
 
 
 def bag_file_name(folder: str | os.PathLike) -> str:
@@ -31,8 +36,10 @@ def bag_file_name(folder: str | os.PathLike) -> str:
 def check_output(path: str | os.PathLike, overwrite: bool = False) -> None:
     """Refuse an existing output (file or bag folder) unless ``overwrite``; changes nothing.
 
-    With ``overwrite``, a folder is accepted only when it holds nothing but a bag
-    (metadata.yaml, *.mcap), so ``--overwrite`` never deletes anything else.
+    With ``overwrite``, only a recording this package wrote is replaced: a regular
+    ``.mcap`` file whose MCAP header names this writer's library, or a real folder
+    holding nothing but such files and a readable metadata.yaml. Never a symbolic
+    link, a device, a FIFO, another file or folder (:func:`replaceable`).
     """
     p = Path(path)
     if p.suffix != '.mcap':         # a bag folder: metadata.yaml lists its file by name
@@ -49,13 +56,61 @@ def check_output(path: str | os.PathLike, overwrite: bool = False) -> None:
     if not overwrite:
         kind = 'folder' if p.is_dir() else 'file'
         raise RecordingError(f"output {kind} '{p}' exists (use --overwrite to replace it)")
-    if p.is_dir() and not p.is_symlink():
-        others = [c.name for c in p.iterdir()
-                  if not (c.is_file() and (c.name == METADATA_FILE or c.suffix == '.mcap'
-                                           or c.name == METADATA_FILE + '.tmp'))]
-        if others:
-            raise RecordingError(f"output folder '{p}' holds more than a bag "
-                                 f"({', '.join(sorted(others)[:3])}); not replacing it")
+    why = replaceable(p)
+    if why:
+        raise RecordingError(f"output {shown(os.fspath(p), 200)} {why}; --overwrite replaces "
+                             'only a recording dea-twin wrote, so it is left as it is')
+
+
+def replaceable(p: Path) -> str:
+    """'' when ``p`` is a recording this package wrote (see :func:`check_output`), else
+    what it is instead."""
+    try:
+        st = os.lstat(p)
+    except OSError as e:
+        return f'cannot be examined ({e.strerror})'
+    if stat.S_ISLNK(st.st_mode):
+        return 'is a symbolic link'
+    if stat.S_ISREG(st.st_mode):
+        if p.suffix != '.mcap':
+            return 'is a file, not a bag folder'
+        return '' if _ours(p) else 'is not an MCAP file written by dea-twin'
+    if not stat.S_ISDIR(st.st_mode):
+        return 'is not a regular file or folder (a device, FIFO or socket)'
+    try:
+        entries = sorted(p.iterdir())
+    except OSError as e:
+        return f'cannot be listed ({e.strerror})'
+    others = [c.name for c in entries
+              if not (stat.S_ISREG(os.lstat(c).st_mode)
+                      and (c.name in (METADATA_FILE, METADATA_FILE + '.tmp')
+                           or (c.suffix == '.mcap' and _ours(c))))]
+    if others:
+        names = ', '.join(shown(o, 60) for o in others[:3])
+        return f'holds more than a bag dea-twin wrote ({names})'
+    if not any(c.suffix == '.mcap' for c in entries):
+        return 'holds no recording'
+    if (p / METADATA_FILE).exists():
+        try:
+            read_metadata_yaml(p)
+        except RecordingError:
+            return f'has a {METADATA_FILE} that is not bag metadata'
+    return ''
+
+
+def _ours(path: Path) -> bool:
+    """Whether ``path`` is an MCAP file whose header names this package's writer."""
+    try:
+        f, size = open_recording(path)
+    except RecordingError:
+        return False
+    with f:
+        try:
+            first = next(records(f, len(MAGIC), size), None)
+        except CutShort:
+            return False
+    return (isinstance(first, Framed) and isinstance(first.record, Header)
+            and first.record.library == LIBRARY)
 
 
 def prepare_output(path: str | os.PathLike, overwrite: bool = False) -> None:
@@ -118,14 +173,25 @@ def resolve_recording(path: str | os.PathLike) -> Path:
             if not f.is_file():
                 raise RecordingError(f"bag '{p}': '{f.name}' listed in metadata.yaml is missing "
                                      'or not a file')
-            return f
+            return _inside(p, f)
+        if (p / METADATA_FILE).exists():
+            raise RecordingError(f"bag '{p}': {METADATA_FILE} is not a regular file")
         files = sorted(p.glob('*.mcap'))
         if len(files) != 1:
             raise RecordingError(f"'{p}' is not a bag folder (no metadata.yaml and "
                                  f"{len(files)} .mcap files)")
-        return files[0]
+        return _inside(p, files[0])
     try:
         os.stat(p)
     except OSError as e:            # missing, a symlink loop, a folder we may not enter
         raise RecordingError(f"cannot read '{p}': {e.strerror}") from None
     return p
+
+
+def _inside(folder: Path, file: Path) -> Path:
+    """``file`` of the bag ``folder``; RecordingError when it resolves outside the folder
+    (through a symbolic link in the folder, or the file itself being one)."""
+    if not file.resolve().is_relative_to(folder.resolve()):
+        name = shown(os.fspath(file.relative_to(folder)), 200)
+        raise RecordingError(f"bag '{folder}': {name} resolves outside the bag folder")
+    return file

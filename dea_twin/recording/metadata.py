@@ -89,8 +89,12 @@ class BagInfo:
             if not isinstance(d, dict) or int(d['version']) < 4:
                 raise RecordingError('is not rosbag2 bag metadata of version >= 4')
             topics = []
-            for t in d['topics_with_message_count']:
-                m = t['topic_metadata']
+            entries = d['topics_with_message_count']
+            if not isinstance(entries, list):
+                raise RecordingError(f'topics_with_message_count {shown(entries)} is not a list')
+            for t in entries:
+                t = _mapping(t, 'topics_with_message_count entry')
+                m = _mapping(t['topic_metadata'], 'topic_metadata')
                 qos = m.get('offered_qos_profiles', [])
                 if isinstance(qos, str):        # versions 4..8: a YAML string
                     qos = _bounded_yaml(qos, 'offered_qos_profiles') or []
@@ -111,6 +115,13 @@ class BagInfo:
             if isinstance(e, RecordingError):
                 raise
             raise RecordingError(f'bag metadata lacks or has a bad {shown(str(e))}') from None
+
+
+def _mapping(value: object, what: str) -> dict:
+    """``value``, which must be a mapping; RecordingError naming ``what`` otherwise."""
+    if not isinstance(value, dict):
+        raise RecordingError(f'{what} {shown(value)} is not a mapping')
+    return value
 
 
 def _text(d: dict, key: str) -> str:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import yaml
 
 from ..model.errors import SceneError
-from ..model.scene import parse_value
+from ..model.scene import parse_value, shown
 from .errors import RecordingError
 
 # RMW_DURATION_INFINITE = INT64_MAX ns, as rmw_time_t {sec, nsec}.
@@ -133,8 +133,10 @@ def parse_qos_dicts(doc: object) -> list[QosRecord]:
                 _policy(d, 'liveliness', LIVELINESS),
                 _parse_duration(d['liveliness_lease_duration']),
                 bool(d['avoid_ros_namespace_conventions'])))
+        except RecordingError:
+            raise
         except (KeyError, TypeError, ValueError) as e:
-            raise RecordingError(f'offered_qos_profiles entry {str(d)[:200]} lacks or has a '
+            raise RecordingError(f'offered_qos_profiles entry {shown(d, 200)} lacks or has a '
                                  f'bad {e}') from None
     return out
 

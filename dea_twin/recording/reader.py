@@ -1,27 +1,33 @@
 """Reading recordings (bag folder or bare MCAP): a summary like ``ros2 bag info``, every message.
 
-A complete file is summarised from its summary section. A file without one (the
-recorder was killed) is scanned linearly: every complete chunk is read (its CRC
-checked) and the scan stops at the first record cut short, so the summary
-covers all but the chunk that was open when the writer died.
+Every reader goes through one linear scan of the data section (:func:`_scan`), which
+decodes records with the bounded decoder of :mod:`.mcapio`: every complete chunk is
+read (its declared size capped, its CRC checked), an unreadable record or chunk whose
+framing is intact is skipped with a note, and the scan stops at the first record cut
+short, so a killed recording yields all but the chunk that was open when the writer
+died. A complete file's summary section is then checked against what the scan found:
+a summary that disagrees with the data (other topics, other counts) is reported and
+the data's own counts are used.
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import os
-import stat
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
 
 from .bag import resolve_recording
 from .errors import RecordingError
+from .mcapio import (MAGIC, BadRecord, CutShort, Framed, SummarySection, chunk_records,
+                     open_recording, read_summary, records)
 from .metadata import METADATA_FILE
+
+MAX_NOTES = 8           # notes kept per scan; the rest are counted
 
 
 @dataclass
@@ -41,7 +47,7 @@ class ChannelSummary:
 class RecordingSummary:
     path: str
     size: int
-    complete: bool                 # True: the summary section and footer were read
+    complete: bool                 # True: read whole, and its summary section agrees
     file: str = ''                 # the MCAP file read (path itself, or the bag folder's file)
     metadata_yaml: bool | None = None  # a bag folder: it has metadata.yaml; None: a bare file
     profile: str = ''
@@ -51,7 +57,7 @@ class RecordingSummary:
     end_ns: int | None = None
     chunk_count: int = 0
     channels: list[ChannelSummary] = field(default_factory=list)
-    note: str = ''                 # why the file was scanned, where it was cut
+    note: str = ''                 # why the file is not complete, what the scan skipped
 
     @property
     def duration_s(self) -> float:
@@ -69,24 +75,146 @@ class RecordingSummary:
 class RecordedMessage:
     topic: str
     type: str
-    schema: str
+    schema_data: bytes
     log_time_ns: int
     publish_time_ns: int
     sequence: int
     data: bytes
 
+    @property
+    def schema(self) -> str:
+        """The schema text; RecordingError when it is not UTF-8."""
+        return schema_text(self.schema_data, self.type)
 
-def _open(path: str | os.PathLike):
-    """``path`` opened for reading; RecordingError unless it is a regular file (a FIFO
-    or a device would block or never end)."""
+
+def schema_text(data: bytes, type_name: str) -> str:
+    """A schema record's data as text; RecordingError naming the type when it is not UTF-8."""
     try:
-        f = open(path, 'rb', opener=lambda p, flags: os.open(p, flags | os.O_NONBLOCK))
-    except OSError as e:
-        raise RecordingError(f"cannot read '{os.fspath(path)}': {e.strerror}") from None
-    if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-        f.close()
-        raise RecordingError(f"'{os.fspath(path)}' is not a regular file")
-    return f
+        return bytes(data).decode('utf-8')
+    except UnicodeDecodeError as e:
+        raise RecordingError(f'the schema of {printable(type_name)} is not UTF-8 text '
+                             f'({e.reason} at byte {e.start})') from None
+
+
+def printable(text: str, limit: int = 200) -> str:
+    """``text`` with every control or format character escaped (``\\x1b``, ``\\u202e``), so a
+    name read from a file cannot drive the terminal; cut at ``limit`` characters."""
+    out = ''.join(c if c.isprintable() else c.encode('unicode_escape').decode('ascii')
+                  for c in text[:limit])
+    return out if len(text) <= limit else f'{out}... ({len(text)} characters)'
+
+
+@dataclass
+class _Scan:
+    """What a scan found besides its records: notes, where the data section ended."""
+
+    size: int = 0
+    header: Header | None = None
+    chunks: int = 0
+    truncated: bool = False
+    data_end: int | None = None         # byte just past the DataEnd record, if one was read
+    summary: SummarySection | str | None = None
+    notes: list[str] = field(default_factory=list)
+    more_notes: int = 0
+    orphans: int = 0                    # messages on a channel id never defined
+
+    def note(self, text: str) -> None:
+        if len(self.notes) < MAX_NOTES:
+            self.notes.append(text)
+        else:
+            self.more_notes += 1
+
+    def text(self) -> str:
+        notes = list(self.notes)
+        if self.orphans:
+            notes.append(f'{self.orphans} messages on undefined channel ids skipped')
+        if self.more_notes:
+            notes.append(f'{self.more_notes} more')
+        return '; '.join(notes)
+
+
+def _scan(path: str, scan: _Scan, *, want_summary: bool = False
+          ) -> Iterator[tuple[Schema | None, Channel, Message | None]]:
+    """Linear scan of the data section: yields (schema, channel, None) once per channel id
+    as it is defined, and (schema, channel, message) per message, in file order."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    f, scan.size = open_recording(path)
+    crc = [zlib.crc32(MAGIC)]
+    with f:
+        try:
+            for item in records(f, len(MAGIC), scan.size, crc=crc):
+                if isinstance(item, BadRecord):
+                    scan.note(f'{item}; skipped')
+                    continue
+                r = item.record
+                if isinstance(r, Chunk):
+                    yield from _chunk(r, item, scan, schemas, channels)
+                elif isinstance(r, (DataEnd, Footer)):
+                    scan.data_end = item.end
+                    if isinstance(r, DataEnd) and r.data_section_crc not in (0, crc[0]):
+                        scan.note(f'data section CRC {crc[0]:08x} is not the declared '
+                                  f'{r.data_section_crc:08x}')
+                    break
+                else:
+                    yield from _record(r, scan, schemas, channels)
+        except CutShort as e:
+            scan.truncated = True
+            scan.note(f'file cut short after {scan.chunks} complete chunks ({e}); the rest is '
+                      'lost')
+        else:
+            if scan.data_end is None:
+                scan.truncated = True
+                scan.note(f'file cut short after {scan.chunks} complete chunks (no data end '
+                          'and summary: the recorder did not finish)')
+        if want_summary and not scan.truncated:
+            scan.summary = read_summary(f, scan.size, scan.data_end)
+
+
+def _chunk(chunk: Chunk, where: Framed, scan: _Scan, schemas: dict[int, Schema],
+           channels: dict[int, Channel]) -> Iterator[tuple[Schema | None, Channel, Message | None]]:
+    """The records of one chunk; an unreadable chunk is skipped with a note."""
+    n = scan.chunks + 1
+    try:
+        inner = list(chunk_records(chunk))
+    except RecordingError as e:
+        scan.note(f'chunk {n} at byte {where.offset} unreadable ({e}); skipped')
+        return
+    scan.chunks = n
+    for item in inner:
+        if isinstance(item, BadRecord):
+            scan.note(f'chunk {n}: {item}; the rest of the chunk skipped')
+        else:
+            yield from _record(item.record, scan, schemas, channels)
+
+
+def _record(r: object, scan: _Scan, schemas: dict[int, Schema], channels: dict[int, Channel]
+            ) -> Iterator[tuple[Schema | None, Channel, Message | None]]:
+    """One data record: schemas and channels are kept (a redefinition that differs is
+    ignored with a note), a channel is yielded once, a message with its channel."""
+    if isinstance(r, Header):
+        scan.header = scan.header or r
+    elif isinstance(r, Schema):
+        if r.id == 0:               # 0 is "no schema" in a channel
+            scan.note('a schema record with the reserved id 0 skipped')
+            return
+        old = schemas.setdefault(r.id, r)
+        if old is not r and old != r:
+            scan.note(f'schema id {r.id} redefined as {printable(r.name, 80)}; the first '
+                      f'({printable(old.name, 80)}) kept')
+    elif isinstance(r, Channel):
+        old = channels.setdefault(r.id, r)
+        if old is r:
+            yield schemas.get(r.schema_id), r, None
+        elif old != r:
+            scan.note(f'channel id {r.id} redefined as {printable(r.topic, 80)}; the first '
+                      f'({printable(old.topic, 80)}) kept')
+    elif isinstance(r, Message):
+        ch = channels.get(r.channel_id)
+        if ch is None:
+            scan.orphans += 1
+            return
+        yield schemas.get(ch.schema_id), ch, r
 
 
 def summarize(path: str | os.PathLike) -> RecordingSummary:
@@ -95,136 +223,58 @@ def summarize(path: str | os.PathLike) -> RecordingSummary:
     RecordingError if it is not MCAP.
     """
     given = os.fspath(path)
-    out = _summarize_file(os.fspath(resolve_recording(given)))
-    out.path = given
+    src = os.fspath(resolve_recording(given))
+    scan = _Scan()
+    out = RecordingSummary(given, 0, False, src)
+    chans: dict[int, ChannelSummary] = {}
+    for sc, ch, msg in _scan(src, scan, want_summary=True):
+        if msg is None:
+            chans[ch.id] = ChannelSummary(
+                ch.topic, sc.name if sc else '', ch.message_encoding, sc.encoding if sc else '',
+                offered_qos_profiles=ch.metadata.get('offered_qos_profiles', ''),
+                type_description_hash=ch.metadata.get('topic_type_hash', ''))
+            continue
+        c, t = chans[ch.id], msg.log_time
+        c.count += 1
+        out.message_count += 1
+        c.first_ns = t if c.first_ns is None else min(c.first_ns, t)
+        c.last_ns = t if c.last_ns is None else max(c.last_ns, t)
+        out.start_ns = t if out.start_ns is None else min(out.start_ns, t)
+        out.end_ns = t if out.end_ns is None else max(out.end_ns, t)
+    out.size, out.chunk_count = scan.size, scan.chunks
+    if scan.header is not None:
+        out.profile, out.library = scan.header.profile, scan.header.library
+    out.channels = [chans[k] for k in sorted(chans)]
+    disagreement = '' if scan.truncated else _summary_disagrees(scan.summary, out, chans)
+    if disagreement:
+        scan.note(disagreement)
+    out.note = scan.text()
+    out.complete = not out.note         # every note is something missing, skipped or wrong
     if Path(given).is_dir():
         out.metadata_yaml = (Path(given) / METADATA_FILE).is_file()
     return out
 
 
-def _summarize_file(path: str) -> RecordingSummary:
-    with _open(path) as f:
-        size = os.fstat(f.fileno()).st_size
-        if f.read(8) != b'\x89MCAP0\r\n':
-            raise RecordingError(f"'{path}' is not an MCAP file (bad magic)")
-        f.seek(0)
-        summary = None
-        try:
-            reader = make_reader(f)
-            header = reader.get_header()
-            summary = reader.get_summary()
-        except Exception:  # noqa: BLE001 - no footer / no summary: scan instead
-            summary = None
-        if summary is not None and summary.statistics is not None:
-            st = summary.statistics
-            out = RecordingSummary(path, size, True, path, None, header.profile,
-                                   header.library, st.message_count, st.message_start_time,
-                                   st.message_end_time, st.chunk_count)
-            for cid, ch in sorted(summary.channels.items()):
-                sc = summary.schemas.get(ch.schema_id)
-                out.channels.append(ChannelSummary(
-                    ch.topic, sc.name if sc else '', ch.message_encoding,
-                    sc.encoding if sc else '', st.channel_message_counts.get(cid, 0),
-                    None, None, ch.metadata.get('offered_qos_profiles', ''),
-                    ch.metadata.get('topic_type_hash', '')))
-            # First/last times per channel need the messages; cheap for our file sizes.
-            if any(c.count for c in out.channels):
-                by_topic = {c.topic: c for c in out.channels}
-                for m in iter_messages(path):
-                    c = by_topic[m.topic]
-                    c.first_ns = m.log_time_ns if c.first_ns is None else min(c.first_ns, m.log_time_ns)
-                    c.last_ns = m.log_time_ns if c.last_ns is None else max(c.last_ns, m.log_time_ns)
-            return out
-    return _scan_summary(path, size)
-
-
-def _scan_summary(path: str, size: int) -> RecordingSummary:
-    out = RecordingSummary(path, size, False, path, note='no summary section: scanned linearly')
-    chans: dict[int, ChannelSummary] = {}
-    for rec, state in _scan(path):
-        if isinstance(rec, Header):
-            out.profile, out.library = rec.profile, rec.library
-        elif isinstance(rec, Chunk):
-            out.chunk_count += 1
-        elif isinstance(rec, ChannelSummary):
-            chans.setdefault(state, rec)
-        elif isinstance(rec, RecordedMessage):
-            c = chans[state]
-            c.count += 1
-            out.message_count += 1
-            t = rec.log_time_ns
-            c.first_ns = t if c.first_ns is None else min(c.first_ns, t)
-            c.last_ns = t if c.last_ns is None else max(c.last_ns, t)
-            out.start_ns = t if out.start_ns is None else min(out.start_ns, t)
-            out.end_ns = t if out.end_ns is None else max(out.end_ns, t)
-        elif isinstance(rec, str):
-            out.note = rec
-            if state == 'complete':
-                out.complete = False
-    out.channels = [chans[k] for k in sorted(chans)]
-    return out
-
-
-def _scan(path: str, raw: bool = False) -> Iterator[tuple[object, object]]:
-    """Linear scan: yields (Header|Chunk|ChannelSummary|RecordedMessage|note, info).
-
-    With ``raw``, messages come as (Schema | None, Channel, Message) mcap records.
-    """
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    with _open(path) as f:
-        reader = StreamReader(f, emit_chunks=True, validate_crcs=True)
-        it = reader.records
-        chunks = 0
-        while True:
-            try:
-                rec = next(it)
-            except StopIteration:
-                return
-            except Exception as e:  # noqa: BLE001 - any cut-short record ends the scan
-                why = f'{type(e).__name__}: {e}' if str(e) else type(e).__name__
-                yield (f'file cut short after {chunks} complete chunks ({why}); '
-                       'the rest is lost', 'truncated')
-                return
-            if isinstance(rec, Chunk):
-                try:
-                    inner = breakup_chunk(rec, validate_crc=True)
-                except Exception as e:  # noqa: BLE001
-                    yield (f'chunk {chunks + 1} unreadable ({e}); the rest is lost', 'truncated')
-                    return
-                chunks += 1
-                yield rec, None
-                records = inner
-            else:
-                records = [rec]
-            for r in records:
-                if isinstance(r, Header):
-                    yield r, None
-                elif isinstance(r, Schema):
-                    schemas[r.id] = r
-                elif isinstance(r, Channel):
-                    if r.id not in channels:
-                        channels[r.id] = r
-                        sc = schemas.get(r.schema_id)
-                        yield ChannelSummary(r.topic, sc.name if sc else '', r.message_encoding,
-                                             sc.encoding if sc else '',
-                                             offered_qos_profiles=r.metadata.get(
-                                                 'offered_qos_profiles', ''),
-                                             type_description_hash=r.metadata.get(
-                                                 'topic_type_hash', '')), r.id
-                elif isinstance(r, Message):
-                    ch = channels.get(r.channel_id)
-                    if ch is None:
-                        continue
-                    sc = schemas.get(ch.schema_id)
-                    if raw:
-                        yield (sc, ch, r), r.channel_id
-                        continue
-                    yield RecordedMessage(ch.topic, sc.name if sc else '',
-                                          sc.data.decode('utf-8') if sc else '', r.log_time,
-                                          r.publish_time, r.sequence, bytes(r.data)), r.channel_id
-                elif isinstance(r, (DataEnd, Footer)):
-                    pass
+def _summary_disagrees(summary: SummarySection | str | None, out: RecordingSummary,
+                       chans: dict[int, ChannelSummary]) -> str:
+    """Why the summary section cannot be trusted ('' when it matches the data scanned)."""
+    if summary is None or isinstance(summary, str):
+        return f'{summary or "no summary section"}: scanned linearly'
+    st = summary.statistics
+    if st is None:
+        return 'the summary section has no statistics: scanned linearly'
+    listed = {i: c.topic for i, c in summary.channels.items()}
+    found = {i: c.topic for i, c in chans.items()}
+    counts = {i: c.count for i, c in chans.items() if c.count}
+    listed_counts = {i: n for i, n in st.channel_message_counts.items() if n}
+    if listed != found or listed_counts != counts or st.message_count != out.message_count:
+        what = (f'lists topics {printable(str(sorted(listed.values())), 120)}'
+                if listed != found else
+                f'counts {st.message_count} messages' if st.message_count != out.message_count
+                else 'counts other messages per topic')
+        return (f'the summary section disagrees with the data (it {what}; the data has '
+                f'{out.message_count} messages on {len(found)} channels): the data is shown')
+    return ''
 
 
 def iter_messages(path: str | os.PathLike, topics: list[str] | None = None
@@ -234,26 +284,29 @@ def iter_messages(path: str | os.PathLike, topics: list[str] | None = None
     ``path`` is a bag folder or an MCAP file.
     """
     wanted = None if topics is None else set(topics)
-    for rec, _ in _scan(os.fspath(resolve_recording(path))):
-        if isinstance(rec, RecordedMessage) and (wanted is None or rec.topic in wanted):
-            yield rec
+    for sc, ch, m in _scan(os.fspath(resolve_recording(path)), _Scan()):
+        if m is not None and (wanted is None or ch.topic in wanted):
+            yield RecordedMessage(ch.topic, sc.name if sc else '', sc.data if sc else b'',
+                                  m.log_time, m.publish_time, m.sequence, bytes(m.data))
 
 
 def salvage(path: str | os.PathLike) -> tuple[Iterator[tuple[Schema | None, Channel, Message]],
                                                list[str]]:
     """Every readable message as mcap records, in file order, and the scan's notes.
 
-    The notes list fills as the iterator runs (why the scan stopped, for a truncated file).
+    The notes list fills when the iterator ends (why the scan stopped, what it skipped).
     """
     notes: list[str] = []
     src = os.fspath(resolve_recording(path))
 
     def gen():
-        for rec, state in _scan(src, raw=True):
-            if isinstance(rec, str):
-                notes.append(rec)
-            elif isinstance(rec, tuple):
-                yield rec
+        scan = _Scan()
+        for sc, ch, m in _scan(src, scan):
+            if m is not None:
+                yield sc, ch, m
+        text = scan.text()
+        if text:
+            notes.append(text)
     return gen(), notes
 
 
@@ -265,17 +318,23 @@ def _time(ns: int | None) -> str:
 
 
 def format_summary(s: RecordingSummary) -> str:
-    """The summary as text, laid out like `ros2 bag info`."""
-    width = max([len(c.topic) for c in s.channels] + [5])
+    """The summary as text, laid out like `ros2 bag info`; every name read from the file
+    printed with its control characters escaped (:func:`printable`)."""
+    topics = [printable(c.topic, 120) for c in s.channels]
+    width = max([len(t) for t in topics] + [5])
+    path = printable(s.path, 300)
     bag = ('-' if s.metadata_yaml is None else
-           f'{s.path}, with metadata.yaml' if s.metadata_yaml
-           else f'{s.path}, no metadata.yaml: the recorder did not finish')
+           f'{path}, with metadata.yaml' if s.metadata_yaml
+           else f'{path}, no metadata.yaml: the recorder did not finish')
+    note = printable(s.note, 600)
+    complete = 'yes' if s.complete else f'no - {note} (dea-twin recover)'
     lines = [
-        f'Files:             {s.file or s.path}',
+        f'Files:             {printable(s.file or s.path, 300)}',
         f'Bag folder:        {bag}',
         f'Bag size:          {s.size / 1024:.1f} KiB',
-        f'Storage id:        mcap (profile {s.profile or "-"}, library {s.library or "-"})',
-        f'Complete:          {"yes" if s.complete else "no - " + s.note + " (dea-twin recover)"}',
+        f'Storage id:        mcap (profile {printable(s.profile, 80) or "-"}, '
+        f'library {printable(s.library, 80) or "-"})',
+        f'Complete:          {complete}',
         f'Duration:          {s.duration_s:.6f} s',
         f'Start:             {_time(s.start_ns)}',
         f'End:               {_time(s.end_ns)}',
@@ -283,7 +342,8 @@ def format_summary(s: RecordingSummary) -> str:
         f'Chunks:            {s.chunk_count}',
         'Topic information:',
     ]
-    for c in s.channels:
-        lines.append(f'  Topic: {c.topic:<{width}} | Type: {c.type} | Count: {c.count} | '
-                     f'Serialization Format: {c.message_encoding}')
+    for c, topic in zip(s.channels, topics):
+        lines.append(f'  Topic: {topic:<{width}} | Type: {printable(c.type, 120)} | '
+                     f'Count: {c.count} | '
+                     f'Serialization Format: {printable(c.message_encoding, 40)}')
     return '\n'.join(lines)

@@ -33,6 +33,7 @@ from typing import IO, Callable
 
 from mcap.writer import CompressionType, Writer
 
+from ..model.scene import shown
 from .errors import RecordingError, RecordingWriteError
 from .metadata import MCAP_METADATA_KEY, MCAP_METADATA_NAME, BagInfo, TopicInfo
 from .qos import QosRecord, offered_qos_yaml, parse_offered_qos_yaml
@@ -118,14 +119,19 @@ class RecordingWriter:
         rosbag2 format; it is written in Jazzy's (version 9) format.
         """
         if not isinstance(topic, str) or not topic.startswith('/'):
-            raise RecordingError(f"topic '{topic}' is not an absolute name")
+            raise RecordingError(f'topic {shown(topic, 80)} is not an absolute name')
         profiles = (parse_offered_qos_yaml(offered_qos) if isinstance(offered_qos, str)
                     else list(offered_qos))
         qos_text = offered_qos_yaml(profiles)
         with self._lock:
             self._check_open()
             if topic in self._channels:
-                return self._channels[topic]
+                cid = self._channels[topic]
+                if self._topics[cid].type != type_name:
+                    raise RecordingError(f'topic {shown(topic, 80)} was added with type '
+                                         f'{shown(self._topics[cid].type, 80)}, not '
+                                         f'{shown(type_name, 80)}')
+                return cid
             if type_name not in self._schemas:
                 self._schemas[type_name] = self._do(lambda: self._writer.register_schema(
                     name=type_name, encoding=SCHEMA_ENCODING, data=schema_text.encode('utf-8')))

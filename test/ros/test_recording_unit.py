@@ -6,6 +6,7 @@ import io
 import json
 import os
 import subprocess
+import struct
 import sys
 
 import pytest
@@ -161,3 +162,40 @@ def test_writer_rejects_bad_input(tmp_path):
 
 def test_search_path_includes_the_venv():
     assert any((p / 'share' / 'std_msgs').is_dir() for p in default_search_path())
+
+
+def test_chunk_bomb_is_refused_unread_in_bounded_memory(tmp_path):
+    """Issue 18: one zstd chunk of 1 GiB of zeros in ~32 KB. The declared size is checked
+    against the cap (CHUNK_RATIO x the compressed bytes) before anything is decompressed:
+    summarize and iter_messages note the chunk as unreadable, allocating (Python's own
+    tracemalloc count) less than 16 MiB; before, 1.17 GB and ~170 s."""
+    import tracemalloc
+
+    import zstandard
+    from mcap.writer import CompressionType, Writer
+
+    from dea_twin.recording.mcapio import CHUNK_RATIO, chunk_size_cap
+    size = 1 << 30
+    out = io.BytesIO()
+    with zstandard.ZstdCompressor(level=1).stream_writer(out, size=size, closefd=False) as z:
+        for _ in range(size >> 20):
+            z.write(bytes(1 << 20))
+    packed = out.getvalue()
+    assert size > chunk_size_cap(len(packed)) == CHUNK_RATIO * len(packed)
+    path = tmp_path / 'bomb.mcap'
+    with open(path, 'wb') as f:            # the mcap library's writer, one chunk record by hand
+        w = Writer(f, compression=CompressionType.NONE, use_chunking=False)
+        w.start('ros2', 'bomb')
+        f.write(struct.pack('<BQ', 0x06, 8 + 8 + 8 + 4 + 4 + 4 + 8 + len(packed))
+                + struct.pack('<QQQI', 0, 0, size, 0) + struct.pack('<I', 4) + b'zstd'
+                + struct.pack('<Q', len(packed)) + packed)
+        w.finish()
+    tracemalloc.start()
+    try:
+        s = summarize(path)
+        assert list(iter_messages(path)) == []
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 16 << 20, peak
+    assert not s.complete and f'declares {size} bytes uncompressed from {len(packed)}' in s.note
