@@ -181,6 +181,19 @@ def test_the_command_line_default_starts_its_own_local_cluster(reference, tmp_pa
     assert read_results(out)[0].equals(ref)
 
 
+def test_a_small_study_runs_in_this_process_by_default(reference, tmp_path):
+    """Default workers: a study estimated below IN_PROCESS_SECONDS starts no cluster (a
+    LocalCluster costs ~3 s to start and stop, more than the study); the same bytes."""
+    from dea_twin.study.runner import IN_PROCESS_SECONDS, serial_seconds
+    path, _, ref = reference
+    study = load_study(path)
+    assert serial_seconds(study.scenes, study.n) <= IN_PROCESS_SECONDS
+    assert serial_seconds(100_000, 3) > IN_PROCESS_SECONDS
+    report = run_study(study, str(tmp_path / 'default'), progress=False)
+    assert report.workers is None and report.computed == (0, 1, 2, 3)
+    assert read_results(str(tmp_path / 'default'))[0].equals(ref)
+
+
 def test_cold_starts_give_the_same_states(reference, tmp_path):
     """warm_start: true (each scene followed from its neighbour, in this process) against
     the cold starts of the default run."""
@@ -227,15 +240,20 @@ def test_parquet_metadata(reference):
     for index, f in files.items():
         meta = {k.decode(): v.decode() for k, v in pq.read_schema(f).metadata.items()
                 if k.startswith(b'dea_twin.')}
-        with open(path) as fh:
-            assert meta['dea_twin.study'] == fh.read()
+        assert 'dea_twin.study' not in meta and 'dea_twin.scene' not in meta   # once, below
         assert meta['dea_twin.seed'] == '7'
         assert meta['dea_twin.chunk'] == str(index)
         assert meta['dea_twin.study_sha256'] == load_study(path).digest
+        assert len(meta['dea_twin.data_sha256']) == 64
         versions = json.loads(meta['dea_twin.versions'])
         for pkg in ('dea_twin', 'numpy', 'scipy', 'dask', 'distributed', 'pyarrow', 'python'):
             assert versions[pkg] and versions[pkg] != 'not installed', pkg
-        assert json.loads(meta['dea_twin.scene'])['taxels'] == 3
+    with open(os.path.join(out, 'study.json')) as fh:
+        manifest = json.load(fh)
+    with open(path) as fh:
+        assert manifest['study'] == fh.read()
+    assert manifest['scene']['taxels'] == 3
+    assert manifest['commands'] == ['activation [0, 1, 0]', 'voltage [0, 0, 4000]']
     assert not [n for n in os.listdir(out) if n.endswith('.tmp')]
 
 

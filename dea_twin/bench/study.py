@@ -15,8 +15,16 @@ taxel fully activated). Rows, each in scenes/s (scene = reference + command):
 * ``1 worker``, ``2 workers``: the default chunks on a LocalCluster (processes, 1 thread
   each, on 127.0.0.1) that is already up and warm; its start-up is reported on its own.
 
-and the wall time of a 1e5-scene N = 3 Monte Carlo study from the command line's
-entry point (``run_study`` with a fresh 2-worker LocalCluster, start-up included).
+and, from the command line's entry point (``run_study`` with workers=2: a fresh
+LocalCluster, started while the client solves the first chunks, start-up and close
+included), issue 17's targets:
+
+* a 20 000-scene N = 3 Monte Carlo study against the plain loop over the same scenes
+  (the loop's time extrapolated from its rate on LOOP_SCENES scenes: a loop has no
+  start-up), target <= 0.6x;
+* a 1e5-scene one, and from the two runs the time of 1e6 scenes (the 1e5 run plus
+  9e5 scenes at the marginal cost between the two runs), target <= 120 s;
+* the per-scene cost of the runner's chunks against the loop's, target <= 1.3x.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ import shutil
 import sys
 import tempfile
 import time
+from typing import Any
 
 STUDY = """\
 scene: {scene}
@@ -45,6 +54,12 @@ outputs: [stroke, G, theta, capacitance, ok, physical, iterations, residual]
 SCENE = os.path.join(os.path.dirname(__file__), '..', '..', 'config', 'three_taxel.yaml')
 BIG = 100_000
 TARGET_BIG_S = 60.0
+TWENTY = 20_000
+LOOP_SCENES = 4_000
+TARGET_TWENTY_RATIO = 0.6       # study time / loop time, 20 000 scenes on 2 workers
+MILLION = 1_000_000
+TARGET_MILLION_S = 120.0
+TARGET_PER_SCENE_RATIO = 1.3    # chunk cost / loop cost per scene
 
 
 def _study_file(directory: str, n: int, samples: int, warm: bool = True) -> str:
@@ -60,8 +75,10 @@ def _study_file(directory: str, n: int, samples: int, warm: bool = True) -> str:
     return path
 
 
-def serial_loop(study) -> dict:
-    """Cold Twin + update per scene, in this process; scenes/s."""
+def serial_loop(study, same_outputs: bool = False) -> dict:
+    """Cold Twin + update per scene, in this process; scenes/s. same_outputs: also
+    compute what the study's rows hold (strokes, G, theta, capacitance, and the
+    physical-validity check, a second one per scene after the cold start's own)."""
     from ..model.twin import Twin
     from ..study.sampling import draw
     s = draw(study)
@@ -70,7 +87,10 @@ def serial_loop(study) -> dict:
     t0 = time.perf_counter()
     for j in range(s.scenes):
         twin = Twin(study.scene.replace(**s.overrides(j)))
-        ok += twin.update(**cmd).ok
+        state = twin.update(**cmd)
+        ok += state.ok
+        if same_outputs and state.ok:
+            _ = (state.stroke, state.G, state.theta, state.capacitance, state.physical)
     dt = time.perf_counter() - t0
     return {'scenes': s.scenes, 'seconds': dt, 'scenes_per_s': s.scenes / dt, 'ok': ok}
 
@@ -100,6 +120,7 @@ def measure(quick: bool = False) -> dict:
             serial_loop(load_study(_study_file(tmp, n, 4)))          # compile / warm caches
             cold = load_study(_study_file(tmp, n, n_runner, warm=False))
             row = {'taxels': n, 'serial loop': serial_loop(small),
+                   'serial loop, same outputs': serial_loop(small, same_outputs=True),
                    'chunks, cold starts': runner(cold, os.path.join(tmp, 'o'), workers=0),
                    'chunks, warm starts': runner(big, os.path.join(tmp, 'o'), workers=0)}
             for workers in (1, 2):
@@ -119,22 +140,56 @@ def measure(quick: bool = False) -> dict:
             print(f'study throughput N={n}: ' + ', '.join(
                 f"{k} {v['scenes_per_s']:.0f}/s" for k, v in row.items() if isinstance(v, dict)),
                 file=sys.stderr)
-        from ..study import run_study
-        n_big = BIG // 5 if quick else BIG
-        study = load_study(_study_file(tmp, 3, n_big, warm=False))   # the default
-        out = os.path.join(tmp, 'big')
-        t0 = time.perf_counter()
-        r = run_study(study, out, workers=2, progress=False)
-        report['big'] = {'scenes': n_big, 'seconds': time.perf_counter() - t0,
-                         'rows_ok': r.rows_ok, 'chunks': r.chunks, 'chunk_size': r.chunk_size,
-                         'parquet_mb': sum(os.path.getsize(os.path.join(out, f))
-                                           for f in os.listdir(out)) / 1e6,
-                         'target_s': TARGET_BIG_S if n_big == BIG else None}
-        print(f"study of {n_big} scenes (N = 3, 2 workers): {report['big']['seconds']:.1f} s",
-              file=sys.stderr)
+        report.update(_targets(tmp, quick))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return report
+
+
+def _fresh_run(tmp: str, scenes: int) -> tuple[float, Any]:
+    """Wall time [s] and report of a cold-start N = 3 study on a fresh 2-worker cluster."""
+    from ..study import load_study, run_study
+    study = load_study(_study_file(tmp, 3, scenes, warm=False))   # the default
+    out = os.path.join(tmp, f'fresh_{scenes}')
+    t0 = time.perf_counter()
+    r = run_study(study, out, workers=2, progress=False)
+    dt = time.perf_counter() - t0
+    r = (r, sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out)) / 1e6)
+    shutil.rmtree(out, ignore_errors=True)
+    return dt, r
+
+
+def _targets(tmp: str, quick: bool) -> dict:
+    """Issue 17's study targets: the 20 000-scene ratio, the 1e5 run, the 1e6 estimate."""
+    from ..study import load_study
+    n_twenty, n_big = (TWENTY // 5, BIG // 5) if quick else (TWENTY, BIG)
+    loop = serial_loop(load_study(_study_file(tmp, 3, LOOP_SCENES // (4 if quick else 1),
+                                              warm=False)))
+    t_twenty, (r_twenty, _) = _fresh_run(tmp, n_twenty)
+    loop_s = n_twenty / loop['scenes_per_s']
+    out = {'twenty': {'scenes': n_twenty, 'seconds': t_twenty, 'loop_seconds': loop_s,
+                      'loop_scenes': loop['scenes'], 'ratio': t_twenty / loop_s,
+                      'rows_ok': r_twenty.rows_ok,
+                      'target': TARGET_TWENTY_RATIO if n_twenty == TWENTY else None}}
+    print(f'study of {n_twenty} scenes (N = 3, 2 workers): {t_twenty:.1f} s, '
+          f'{t_twenty / loop_s:.2f}x the loop', file=sys.stderr)
+    t_big, (r, mb) = _fresh_run(tmp, n_big)
+    marginal = max(t_big - t_twenty, 0.0) / (n_big - n_twenty)     # s per scene
+    million = t_big + (MILLION - n_big) * marginal
+    out['big'] = {'scenes': n_big, 'seconds': t_big, 'rows_ok': r.rows_ok, 'chunks': r.chunks,
+                  'chunk_size': r.chunk_size, 'parquet_mb': mb,
+                  'target_s': TARGET_BIG_S if n_big == BIG else None,
+                  'marginal_s_per_scene': marginal, 'million_s': million,
+                  'million_target_s': TARGET_MILLION_S if n_big == BIG else None}
+    print(f'study of {n_big} scenes (N = 3, 2 workers): {t_big:.1f} s; 1e6 scenes: '
+          f'~{million:.0f} s', file=sys.stderr)
+    return out
+
+
+def _verdict(value: float, target: float | None, unit: str = '') -> str:
+    if not target:
+        return ''
+    return f" (target <= {target:g}{unit}: {'met' if value <= target else 'NOT met'})"
 
 
 COLUMNS = ('serial loop', 'chunks, cold starts', 'chunks, warm starts', '1 worker', '2 workers')
@@ -160,17 +215,39 @@ def markdown(report: dict) -> str:
                 cell += f", start {r['cluster_start_s']:.1f} s"
             cells.append(cell + ')')
         lines.append(f"| {row['taxels']} | " + ' | '.join(cells) + ' |')
+    lines += ['', 'Per-scene cost of the chunks (cold starts, Parquet included) against the '
+              'serial loop (and against a loop that also computes the outputs the rows hold: '
+              'strokes, G, theta, capacitance, physical): ' + '; '.join(
+                  f"N = {row['taxels']}: {_ratio(row):.2f}x"
+                  + _verdict(_ratio(row), TARGET_PER_SCENE_RATIO, 'x')
+                  + (f" ({_ratio(row, 'serial loop, same outputs'):.2f}x)"
+                     if 'serial loop, same outputs' in row else '')
+                  for row in report['rows']) + '.']
+    tw = report.get('twenty')
+    if tw:
+        lines += ['', f"A {tw['scenes']}-scene N = 3 Monte Carlo study on 2 workers, cluster "
+                  f"start-up and close included: {tw['seconds']:.1f} s, "
+                  f"{tw['ratio']:.2f}x the serial loop's {tw['loop_seconds']:.1f} s (its rate "
+                  f"on {tw['loop_scenes']} scenes){_verdict(tw['ratio'], tw['target'], 'x')}."]
     big = report.get('big')
     if big:
-        verdict = ''
-        if big.get('target_s'):
-            verdict = (f" (target <= {big['target_s']:.0f} s: "
-                       f"{'met' if big['seconds'] <= big['target_s'] else 'NOT met'})")
         lines += ['', f"A {big['scenes']}-scene N = 3 Monte Carlo study, 2 workers, cluster "
-                  f"start-up included: {big['seconds']:.1f} s{verdict}; {big['rows_ok']} rows "
+                  f"start-up included: {big['seconds']:.1f} s"
+                  f"{_verdict(big['seconds'], big['target_s'], ' s')}; {big['rows_ok']} rows "
                   f"ok, {big['chunks']} chunks of {big['chunk_size']}, "
                   f"{big['parquet_mb']:.1f} MB of Parquet."]
+        if 'million_s' in big:
+            lines += ['', f"1e6 N = 3 scenes on 2 workers, estimated from the two runs above "
+                      f"(the {big['scenes']}-scene run plus {MILLION - big['scenes']} scenes "
+                      f"at their marginal {1e3 * big['marginal_s_per_scene']:.3f} ms each): "
+                      f"{big['million_s']:.0f} s"
+                      f"{_verdict(big['million_s'], big['million_target_s'], ' s')}."]
     return '\n'.join(lines) + '\n'
+
+
+def _ratio(row: dict, loop: str = 'serial loop') -> float:
+    """Chunk cost per scene over the loop's (both cold starts, N = row's)."""
+    return row[loop]['scenes_per_s'] / row['chunks, cold starts']['scenes_per_s']
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -68,6 +68,11 @@ def run(args: argparse.Namespace) -> int:
           f'{report.chunks} chunks of {report.chunk_size}: {len(report.computed)} computed, '
           f'{len(report.skipped)} already written; {report.rows_ok} of {report.rows} rows ok '
           f'({report.elapsed:.1f} s) -> {args.output}')
+    if report.recomputed:
+        first, why = next(iter(report.recomputed.items()))
+        more = len(report.recomputed) - 1
+        print(f'computed again {len(report.recomputed)} part(s) that failed their check: '
+              f'chunk {first} ({why})' + (f' and {more} more' if more else ''), file=sys.stderr)
     if report.message:
         print(report.message, file=sys.stderr)
     return report.status

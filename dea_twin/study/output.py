@@ -15,23 +15,34 @@ is complete. Columns, in order:
 * ``message``: why a row is not ``ok`` (the solver's message, the refused command or
   the failed reference state), null where it is.
 
-Every part's schema metadata carries the study file as written, its digest, the base
-scene's values, the seed, the chunk, and the package versions of the run.
+``study.json`` also keeps, once, the study file as written, the base scene's values,
+the command labels and the variable columns. Every part's schema metadata carries
+what it is (the study's digest, seed, method, the chunk index and count, the package
+versions of the run) and ``data_sha256``: a digest of its columns and of that
+metadata (:func:`content_digest`). A resume re-reads every part and recomputes one
+that is unreadable, whose digest does not match (bytes flipped behind an intact
+footer), or that holds other scenes than the plan puts in its chunk (a copy of
+another part); the summary refuses such a part with one line. Only regular files are
+read (a FIFO in place of ``study.json`` or a part would block the reader forever).
 """
 
 from __future__ import annotations
 
 import contextlib
 import glob
+import hashlib
 import json
 import os
 import platform
 import re
+import secrets
+import stat
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ..model.scene import shown
 from .errors import StudyError
 from .spec import Command, Study, Variable
 
@@ -39,6 +50,14 @@ MANIFEST = 'study.json'
 PART = 'part-{:05d}.parquet'
 PART_RE = re.compile(r'^part-(\d{5,})\.parquet$')
 META_PREFIX = 'dea_twin.'
+FORMAT = '2'                   # parts with data_sha256; format 1 (no key) carried the study text
+DIGEST = 'data_sha256'
+# study.json holds the study file (<= 1 MiB, the YAML reader's cap) and the base
+# scene's values (a scene file of <= 1 MiB plus the study's `set`): 16 MiB is ample.
+MAX_MANIFEST_BYTES = 16 << 20
+# A part of m rows and c columns is ~8 c m bytes of Parquet (measured: 667 rows x 20
+# columns, 75 kB); a file far bigger than that is not one of ours and is not read.
+PART_ROW_BYTES, PART_SLACK_BYTES = 4096, 8 << 20
 VERSIONED = ('dea_twin', 'numpy', 'scipy', 'numba', 'dask', 'distributed', 'pyarrow')
 
 
@@ -169,12 +188,12 @@ def versions() -> dict[str, str]:
 
 
 def study_metadata(study: Study, chunk_size: int, chunks: int) -> dict[str, str]:
-    """The metadata every part carries (without its chunk index)."""
+    """The metadata every part carries (without its chunk index and digest): what it is,
+    in O(1) bytes; the study text and the scene live once, in study.json."""
     return {
-        'study': study.text,
+        'format': FORMAT,
         'study_file': study.path,
         'study_sha256': study.digest,
-        'scene': json.dumps(study.scene_params, sort_keys=True),
         'scene_file': study.scene_path,
         'seed': str(study.seed),
         'method': study.method,
@@ -182,80 +201,222 @@ def study_metadata(study: Study, chunk_size: int, chunks: int) -> dict[str, str]
         'scenes': str(study.scenes),
         'chunk_size': str(chunk_size),
         'chunks': str(chunks),
-        'variables': json.dumps(Layout.of(study).variable_columns()),
-        'commands': json.dumps([str(c) for c in study.commands]),
         'versions': json.dumps(versions(), sort_keys=True),
     }
 
 
-def _encode(meta: dict[str, str]) -> dict[bytes, bytes]:
+def manifest_of(study: Study, chunk_size: int, chunks: int) -> dict[str, Any]:
+    """study.json: the run's identity (digest, chunking) and, once, the study itself."""
+    return {'format': int(FORMAT), 'study_sha256': study.digest, 'study_file': study.path,
+            'chunk_size': chunk_size, 'chunks': chunks, 'scenes': study.scenes,
+            'scene_file': study.scene_path, 'commands': [str(c) for c in study.commands],
+            'variables': Layout.of(study).variable_columns(), 'study': study.text,
+            'scene': study.scene_params}
+
+
+def _encode(meta: Mapping[str, str]) -> dict[bytes, bytes]:
     return {(META_PREFIX + k).encode(): v.encode() for k, v in meta.items()}
 
 
-def decode(raw: dict[bytes, bytes] | None) -> dict[str, str]:
-    """The dea_twin.* entries of a Parquet schema's metadata, prefix dropped."""
+def decode(raw: Mapping[bytes, bytes] | None) -> dict[str, str]:
+    """The dea_twin.* entries of a Parquet schema's metadata, prefix dropped (bytes that
+    are not UTF-8 are replaced, so a damaged entry fails the digest, not the reader)."""
     out = {}
     for k, v in (raw or {}).items():
-        k = k.decode()
+        k = k.decode('utf-8', 'replace')
         if k.startswith(META_PREFIX):
-            out[k[len(META_PREFIX):]] = v.decode()
+            out[k[len(META_PREFIX):]] = v.decode('utf-8', 'replace')
     return out
+
+
+def content_digest(table, meta: Mapping[str, str]) -> str:
+    """sha256 of a part's columns (names, types, nulls, values) and of its dea_twin.*
+    metadata except the digest itself: the same for the table written and the table
+    Parquet reads back (whatever its chunking), different when a byte of either changes.
+
+    Numbers without nulls are hashed from Arrow's own buffers (no copy): ~10 us a
+    column, where converting every column (is_null, fill_null, to_numpy) took ~0.6 ms,
+    0.4 s for the 700 columns of an N = 100 part (measured, machine under load)."""
+    import pyarrow as pa
+    h = hashlib.sha256(json.dumps([sorted((k, v) for k, v in meta.items() if k != DIGEST),
+                                   table.column_names, [str(t) for t in table.schema.types],
+                                   table.num_rows]).encode())
+    for col in table.columns:
+        t, nulls = col.type, col.null_count
+        h.update(b'|%d|' % nulls)
+        if nulls:
+            h.update(np.packbits(col.is_null().to_numpy()).tobytes())
+        if (pa.types.is_integer(t) or pa.types.is_floating(t)) and not nulls:
+            for chunk in col.chunks:
+                h.update(chunk.to_numpy(zero_copy_only=True))
+        elif pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_boolean(t):
+            h.update(np.ascontiguousarray(col.fill_null(False if pa.types.is_boolean(t) else 0)
+                                          .to_numpy()).tobytes())
+        else:                                  # text, or a type no part of ours has
+            h.update(json.dumps(col.to_pylist(), default=str).encode())
+    return h.hexdigest()
 
 
 def part_path(directory: str, index: int) -> str:
     return os.path.join(directory, PART.format(index))
 
 
-def write_part(directory: str, index: int, table, meta: dict[str, str]) -> str:
-    """Write chunk ``index`` atomically (temp file + rename); returns its path."""
-    import pyarrow.parquet as pq
-    path = part_path(directory, index)
-    tmp = os.path.join(directory, f'.{os.path.basename(path)}.{os.getpid()}.tmp')
-    table = table.replace_schema_metadata(_encode({**meta, 'chunk': str(index)}))
+def regular_size(path: str, what: str) -> int | None:
+    """Size [bytes] of a regular file, None when nothing is there; StudyError for
+    anything else (a FIFO blocks its reader forever, a device streams without end)."""
     try:
-        with open(tmp, 'wb') as f:
-            pq.write_table(table, f)
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        raise StudyError(f"{what} '{path}': {e.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = ('a directory' if stat.S_ISDIR(st.st_mode) else 'a FIFO' if
+                stat.S_ISFIFO(st.st_mode) else 'a socket' if stat.S_ISSOCK(st.st_mode) else
+                'a device' if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else
+                'not a file')
+        raise StudyError(f"{what} '{path}' is {kind}, not a regular file: a results "
+                         'directory holds only files dea-twin wrote (move it away, or write '
+                         'to a new directory)')
+    return st.st_size
+
+
+def atomic_write(path: str, write) -> None:
+    """``write(f)`` into a new temporary file next to ``path`` (O_EXCL | O_NOFOLLOW, so
+    never into a FIFO or a symlink planted there; mode 0666 less the umask, as open()
+    gives), fsync, then rename over ``path``."""
+    directory, name = os.path.split(path)
+    tmp = os.path.join(directory, f'.{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp')
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, 'O_NOFOLLOW', 0),
+                 0o666)
+    try:
+        with os.fdopen(fd, 'wb') as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except OSError as e:                    # disk full, folder gone: the parts so far stay
+    except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        raise
+
+
+def write_part(directory: str, index: int, table, meta: Mapping[str, str]) -> str:
+    """Write chunk ``index`` atomically (temp file + rename), its content digest in its
+    metadata; returns its path."""
+    import pyarrow.parquet as pq
+    path = part_path(directory, index)
+    full = {**meta, 'chunk': str(index)}
+    full[DIGEST] = content_digest(table, full)
+    table = table.replace_schema_metadata(_encode(full))
+    try:
+        regular_size(path, 'part file')
+        atomic_write(path, lambda f: pq.write_table(table, f))
+    except OSError as e:                    # disk full, folder gone: the parts so far stay
         raise StudyError(f"cannot write '{path}': {e.strerror or e} (the chunks written so "
                          'far are kept: rerun to resume)') from None
     return path
 
 
 def parts(directory: str) -> dict[int, str]:
-    """chunk index -> path of every part file in the directory."""
+    """chunk index -> path of every part file in the directory (names as PART writes
+    them: 'part-000001.parquet' is not chunk 1's)."""
     out = {}
     for p in glob.glob(os.path.join(glob.escape(directory), 'part-*.parquet')):
         m = PART_RE.match(os.path.basename(p))
-        if m:
+        if m and os.path.basename(p) == PART.format(int(m.group(1))):
             out[int(m.group(1))] = p
     return dict(sorted(out.items()))
+
+
+def read_manifest(directory: str) -> dict[str, Any] | None:
+    """study.json of ``directory`` (None when there is none); StudyError when it is not
+    a regular file, is too big, or is not a JSON object."""
+    path = os.path.join(directory, MANIFEST)
+    size = regular_size(path, 'study manifest')
+    if size is None:
+        return None
+    if size > MAX_MANIFEST_BYTES:
+        raise StudyError(f"'{path}' is not a study manifest: {size} bytes, more than "
+                         f'{MAX_MANIFEST_BYTES}')
+    try:
+        with open(path, 'rb') as f:
+            old = json.loads(f.read(MAX_MANIFEST_BYTES + 1))
+    except (OSError, ValueError, RecursionError) as e:
+        raise StudyError(f"'{path}' is not a study manifest: "
+                         f"{' '.join(str(e).split())[:200]}") from None
+    if not isinstance(old, dict):
+        raise StudyError(f"'{path}' is not a study manifest (not a JSON object)")
+    return old
 
 
 def written_chunk_size(directory: str, study: Study) -> int | None:
     """The chunk size of this study's earlier run into ``directory``, if there was one."""
     try:
-        with open(os.path.join(directory, MANIFEST), encoding='utf-8') as f:
-            old = json.load(f)
-    except (OSError, ValueError):
-        return None
-    if isinstance(old, dict) and old.get('study_sha256') == study.digest:
+        old = read_manifest(directory)
+    except StudyError:
+        return None                         # prepare() says what is wrong with it
+    if old is not None and old.get('study_sha256') == study.digest:
         k = old.get('chunk_size')
-        return k if isinstance(k, int) and k >= 1 else None
+        return k if isinstance(k, int) and not isinstance(k, bool) and k >= 1 else None
     return None
 
 
-def prepare(directory: str, study: Study, chunk_size: int, chunks: int) -> set[int]:
-    """Create or re-open a results directory; returns the chunks already written.
+def _max_part_bytes(rows: int) -> int:
+    return PART_SLACK_BYTES + PART_ROW_BYTES * rows
 
-    A directory that holds another study's results (another digest, or the same study
-    cut into other chunks) is refused with StudyError, never mixed.
-    """
+
+def check_part(path: str, index: int, scenes: np.ndarray, commands: int,
+               study: Study) -> str | None:
+    """Why the part at ``path`` is not chunk ``index`` of ``study`` as the plan cuts it
+    (scenes: the chunk's scene indices; commands: per scene), or None when it is.
+
+    Read whole and checked by content: its digest, its chunk index, its scenes and
+    commands. StudyError when it is not a regular file or is another study's (a
+    verified part, or a format-1 one, of another digest): never recomputed over."""
     import pyarrow.parquet as pq
+    rows = len(scenes) * commands
+    size = regular_size(path, 'part file')
+    if size is None:
+        return 'gone'
+    if size > _max_part_bytes(rows):
+        return f'{size} bytes, more than a part of {rows} rows can be'
+    try:
+        table = pq.read_table(path)
+        meta = decode(table.schema.metadata)
+        intact = meta.get(DIGEST) == content_digest(table, meta)
+    except Exception as e:      # pyarrow raises OSError, ArrowException, and others on bad bytes
+        return f"unreadable ({type(e).__name__}: {' '.join(str(e).split())[:120]})"
+    old = meta.get('format') is None and DIGEST not in meta
+    if (intact or old) and meta.get('study_sha256') != study.digest:
+        raise StudyError(f"'{path}' belongs to another study (sha256 "
+                         f"{str(meta.get('study_sha256', '?'))[:12]}, this one "
+                         f'{study.digest[:12]}): write to a new directory')
+    if old:
+        return 'written by an older dea_twin, without a content digest'
+    if not intact:
+        return 'its content does not match its digest (corrupted)'
+    if meta.get('chunk') != str(index):
+        return f"it holds chunk {shown(meta.get('chunk'))}, not {index} (a copy of another part)"
+    want_scene = np.repeat(np.sort(np.asarray(scenes, np.int64)), commands)
+    want_command = np.tile(np.arange(commands), len(scenes))
+    names = table.column_names
+    if 'scene' not in names or 'command' not in names or table.num_rows != rows or not (
+            np.array_equal(table.column('scene').to_numpy(), want_scene)
+            and np.array_equal(table.column('command').to_numpy(), want_command)):
+        return 'it holds other scenes or commands than the plan puts in this chunk'
+    return None
+
+
+def prepare(directory: str, study: Study, chunk_size: int,
+            chunks: Sequence[np.ndarray]) -> tuple[set[int], dict[int, str]]:
+    """Create or re-open a results directory; returns (the chunks already written and
+    verified, {chunk: why} of the parts that failed their check and are computed again).
+
+    chunks: each chunk's scene indices (the plan). A directory that holds another
+    study's results (another digest, or the same study cut into other chunks) is
+    refused with StudyError, never mixed.
+    """
     if os.path.exists(directory) and not os.path.isdir(directory):
         raise StudyError(f"output '{directory}' exists and is not a directory")
     try:
@@ -264,62 +425,59 @@ def prepare(directory: str, study: Study, chunk_size: int, chunks: int) -> set[i
         raise StudyError(f"cannot create the output directory '{directory}': "
                          f'{e.strerror}') from None
     manifest = os.path.join(directory, MANIFEST)
-    mine = {'study_sha256': study.digest, 'study_file': study.path, 'chunk_size': chunk_size,
-            'chunks': chunks, 'scenes': study.scenes}
-    if os.path.exists(manifest):
-        try:
-            with open(manifest, encoding='utf-8') as f:
-                old = json.load(f)
-        except (OSError, ValueError) as e:
-            raise StudyError(f"'{manifest}' is not a study manifest: {e}") from None
-        if not isinstance(old, dict):
-            raise StudyError(f"'{manifest}' is not a study manifest (not a JSON object)")
+    old = read_manifest(directory)
+    if old is not None:
         if old.get('study_sha256') != study.digest:
             raise StudyError(f"output '{directory}' holds the results of another study "
-                             f"('{old.get('study_file')}', sha256 {str(old.get('study_sha256'))[:12]}"
-                             f'; this one: {study.digest[:12]}): the study or its scene has '
-                             'changed; write to a new directory')
+                             f"('{shown(old.get('study_file'))}', sha256 "
+                             f"{str(old.get('study_sha256'))[:12]}; this one: "
+                             f'{study.digest[:12]}): the study or its scene has changed; '
+                             'write to a new directory')
         if old.get('chunk_size') != chunk_size:
             raise StudyError(f"output '{directory}' was cut into chunks of "
-                             f"{old.get('chunk_size')} scenes, not {chunk_size}: resume with "
-                             f"--chunk-size {old.get('chunk_size')} or write to a new directory")
+                             f"{shown(old.get('chunk_size'))} scenes, not {chunk_size}: resume "
+                             f"with --chunk-size {shown(old.get('chunk_size'))} or write to a "
+                             'new directory')
     else:
-        tmp = manifest + f'.{os.getpid()}.tmp'
+        text = json.dumps(manifest_of(study, chunk_size, len(chunks)), indent=1).encode()
         try:
-            with open(tmp, 'w', encoding='utf-8') as f:
-                json.dump(mine, f, indent=1)
-            os.replace(tmp, manifest)
+            atomic_write(manifest, lambda f: f.write(text))
         except OSError as e:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
             raise StudyError(f"cannot write '{manifest}': {e.strerror or e}") from None
-    done = set()
+    done, bad = set(), {}
+    commands = len(study.commands)
     for index, path in parts(directory).items():
-        try:
-            meta = decode(pq.read_schema(path).metadata)
-        except Exception:                   # unreadable: computed again and replaced
+        if index >= len(chunks):
             continue
-        if meta.get('study_sha256') != study.digest:
-            raise StudyError(f"'{path}' belongs to another study (sha256 "
-                             f"{meta.get('study_sha256', '?')[:12]}, this one "
-                             f'{study.digest[:12]}): write to a new directory')
-        if index < chunks:
+        why = check_part(path, index, chunks[index], commands, study)
+        if why is None:
             done.add(index)
-    return done
+        else:
+            bad[index] = why
+    return done, bad
 
 
-def read_results(directory: str):
-    """(table, metadata): every part of a results directory, sorted by (scene, command)."""
+def read_results(directory: str) -> tuple[Any, dict[str, Any]]:
+    """(table, metadata): every part of a results directory, sorted by (scene, command).
+
+    Each part is checked by content (its digest and chunk index) and no scene may be in
+    two parts: StudyError naming the part otherwise. metadata: the first part's entries,
+    'parts', and from study.json (or the parts' columns) 'commands' (labels, a list)
+    and 'variables' (the variable columns, a list)."""
     import pyarrow as pa
-    found = parts(directory)
     if not os.path.isdir(directory):
         raise StudyError(f"results directory '{directory}' not found")
+    found = parts(directory)
     if not found:
         raise StudyError(f"results directory '{directory}' has no part-*.parquet files")
-    tables = [_read_part(p) for p in found.values()]
-    meta = decode(tables[0].schema.metadata)
+    manifest = read_manifest(directory) or {}
+    k, labels = manifest.get('chunk_size'), manifest.get('commands')
+    cap = (_max_part_bytes(k * len(labels)) if isinstance(k, int) and isinstance(labels, list)
+           else None)
+    tables = [_read_part(p, i, directory, cap) for i, p in found.items()]
+    meta: dict[str, Any] = decode(tables[0].schema.metadata)
     digests = {decode(t.schema.metadata).get('study_sha256') for t in tables}
-    if len(digests) != 1:
+    if len(digests) != 1 or manifest.get('study_sha256', meta.get('study_sha256')) not in digests:
         raise StudyError(f"results directory '{directory}' mixes parts of several studies")
     try:
         table = pa.concat_tables([t.replace_schema_metadata(None) for t in tables])
@@ -327,20 +485,66 @@ def read_results(directory: str):
     except pa.ArrowException as e:
         raise StudyError(f"results directory '{directory}': parts that do not fit together "
                          f"({' '.join(str(e).split())[:200]})") from None
+    _refuse_repeats(directory, table)
     meta['parts'] = str(len(found))
+    meta['commands'] = _labels(directory, manifest, meta)
+    names = table.column_names
+    meta['variables'] = names[1:names.index('command')]
     return table, meta
 
 
-def _read_part(path: str):
-    """One part file as a table; StudyError naming it when it is not a readable part."""
-    import pyarrow as pa
+def _refuse_repeats(directory: str, table) -> None:
+    """StudyError when a (scene, command) row is in the table twice (two parts with the
+    same scenes: a copy of a part under another chunk's name). table: sorted."""
+    scene = table.column('scene').to_numpy(zero_copy_only=False)
+    command = table.column('command').to_numpy(zero_copy_only=False)
+    same = (scene[1:] == scene[:-1]) & (command[1:] == command[:-1])
+    if same.any():
+        k = int(np.argmax(same))
+        raise StudyError(f"results directory '{directory}': scene {int(scene[k])} command "
+                         f'{int(command[k])} is in more than one part ({int(same.sum())} rows '
+                         'twice): a part was copied; rerun the study into it to recompute')
+
+
+def _labels(directory: str, manifest: Mapping[str, Any], meta: Mapping[str, str]) -> list[str]:
+    """The commands' labels: study.json's, else a format-1 part's, else none."""
+    labels = manifest.get('commands')
+    if labels is None and 'commands' in meta:
+        with contextlib.suppress(ValueError, RecursionError):
+            labels = json.loads(meta['commands'])
+    if labels is None:
+        return []
+    if not isinstance(labels, list) or not all(isinstance(x, str) for x in labels):
+        raise StudyError(f"'{os.path.join(directory, MANIFEST)}': 'commands' is not a list of "
+                         'labels')
+    return labels
+
+
+def _read_part(path: str, index: int, directory: str, cap: int | None):
+    """One part file as a table, checked by content; StudyError naming it when it is not
+    a readable, intact part of chunk ``index`` (of at most ``cap`` bytes)."""
     import pyarrow.parquet as pq
+    size = regular_size(path, 'part file')
+    if cap is not None and size is not None and size > cap:
+        raise StudyError(f"'{path}' is not a part of this study: {size} bytes, more than a "
+                         f'chunk of it can be ({cap})')
     try:
         table = pq.read_table(path)
-    except (OSError, pa.ArrowException) as e:
+    except Exception as e:      # pyarrow raises OSError, ArrowException, and others on bad bytes
         raise StudyError(f"'{path}' is not a readable part file "
                          f"({' '.join(str(e).split())[:200]})") from None
     missing = [c for c in ('scene', 'command', 'ok') if c not in table.column_names]
     if missing:
         raise StudyError(f"'{path}' is not a part of a study: no column {missing[0]!r}")
+    meta = decode(table.schema.metadata)
+    if DIGEST in meta or meta.get('format') is not None:
+        rerun = f'rerun the study into {directory} to recompute it'
+        if meta.get(DIGEST) != content_digest(table, meta):
+            raise StudyError(f"'{path}': its content does not match its digest (corrupted): "
+                             + rerun)
+        count = meta.get('chunks', '')
+        if meta.get('chunk') != str(index) or not (count.isdigit() and index < int(count)):
+            raise StudyError(f"'{path}' holds chunk {shown(meta.get('chunk'))} of "
+                             f"{shown(meta.get('chunks'))}, not {index} (a copy of another "
+                             'part): ' + rerun)
     return table

@@ -21,7 +21,6 @@ re-runs a chunk that raised), and the result does not depend on scheduling.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import sys
 import time
@@ -36,18 +35,30 @@ from ..model.scene import Scene
 from ..model.twin import Twin
 from . import output
 from .errors import StudyError
-from .sampling import Samples, chunks as make_chunks, default_chunk_size, draw, overrides_of
+from .sampling import (Samples, chunks as make_chunks, default_chunk_size, draw, overrides_of,
+                       tour)
 from .spec import Study
 
 RETRIES = 3
 CONNECT_TIMEOUT = 10.0         # s to reach a --scheduler before giving up (one line, exit 2)
+# With the default workers (None), a study estimated (serial_seconds) at most this
+# long runs in this process, without a cluster: a LocalCluster of 2 costs ~3 s to start
+# and stop on a quiet 2-core machine (measured: start 1.5 s, the workers' first import
+# of dea_twin 1.1 s, close 0.5 s), more than such a study takes on its own.
+IN_PROCESS_SECONDS = 3.0
+PER_SCENE_S, PER_TAXEL_S = 0.47e-3, 0.032e-3
+# Part files per results directory, at most: a chunk size of 1 on a 1e6-scene study
+# would write a million files (and a task each, ~1 ms of scheduler time apiece).
+MAX_CHUNKS = 100_000
 
 
 @dataclass(frozen=True)
 class ChunkTask:
     """One chunk: what a worker needs, as plain data.
 
-    scenes: (m,) scene indices in solve order; values: key -> (m,) or (m, size).
+    scenes: (m,) scene indices; values: key -> (m,) or (m, size); unit: (m, d) their
+    coordinates (sampling.Samples.unit) when the chunk is warm-started (walked along
+    sampling.tour), else None (cold starts do not depend on the order).
     """
 
     index: int
@@ -55,6 +66,7 @@ class ChunkTask:
     layout: output.Layout
     scenes: np.ndarray
     values: Mapping[str, np.ndarray]
+    unit: np.ndarray | None = None     # (m, d) coordinates of the scenes, for a warm tour
 
 
 @dataclass(frozen=True)
@@ -74,6 +86,8 @@ class RunReport:
     scheduler: str | None = None
     status: int = 0                    # 0: every chunk written; 1: stopped by max_chunks
     message: str = field(default='')
+    # chunk -> why its part failed its check on resume (corrupt, a copy): computed again
+    recomputed: Mapping[int, str] = field(default_factory=dict)
 
 
 def _move(twin: Twin | None, base: Scene, overrides: dict) -> tuple[Twin | None, Any, str]:
@@ -103,7 +117,9 @@ def solve_chunk(task: ChunkTask):
     rows = output.ChunkRows(layout, len(task.scenes))
     zero = [0.0] * layout.n
     warm: Twin | None = None
-    for j, s in enumerate(task.scenes):
+    walk = tour(task.unit) if task.unit is not None else range(len(task.scenes))
+    for step, j in enumerate(walk):
+        s = task.scenes[j]
         row = {k: v[j] for k, v in task.values.items()}
         twin, stats, why = _move(warm, base, overrides_of(layout.variables, row))
         if twin is not None and layout.warm_start:
@@ -116,7 +132,7 @@ def solve_chunk(task: ChunkTask):
                 except CommandError as e:     # e.g. a voltage above this scene's max_voltage
                     state, why = None, f'command refused: {e}'
             rows.add(int(s), row, c, state, stats, why)
-        if (twin is not None and layout.warm_start and j + 1 < len(task.scenes)
+        if (twin is not None and layout.warm_start and step + 1 < len(task.scenes)
                 and np.any(twin.state.activation)):
             twin.update(activation=zero)     # back to the reference before the next scene
     return rows.table()
@@ -135,13 +151,22 @@ class Plan:
         scenes = self.chunks[index]
         return ChunkTask(index=index, scene_params=self.study.scene_params,
                          layout=output.Layout.of(self.study), scenes=scenes,
-                         values={k: v[scenes] for k, v in self.samples.values.items()})
+                         values={k: v[scenes] for k, v in self.samples.values.items()},
+                         unit=self.samples.unit[scenes] if self.study.warm_start else None)
 
 
 def plan(study: Study, chunk_size: int | None = None) -> Plan:
-    """Draw the scenes and cut them into chunks (StudyError on a bad draw)."""
-    samples = draw(study)
+    """Draw the scenes and cut them into chunks (StudyError on a bad draw, or on more
+    than MAX_CHUNKS chunks)."""
     k = chunk_size or study.chunk_size or default_chunk_size(study)
+    if k < 1:
+        raise StudyError(f'chunk size {k} must be >= 1')
+    count = -(-study.scenes // k)
+    if count > MAX_CHUNKS:
+        raise StudyError(f'chunk size {k}: {count} chunks of the {study.scenes} scenes, more '
+                         f'than {MAX_CHUNKS} part files; use a chunk size of at least '
+                         f'{-(-study.scenes // MAX_CHUNKS)}')
+    samples = draw(study)
     return Plan(study, samples, k, make_chunks(samples, k))
 
 
@@ -164,9 +189,11 @@ def run_study(study: Study, directory: str, *, workers: int | None = None,
               retries: int = RETRIES) -> RunReport:
     """Run a study into ``directory`` (resumable); returns a :class:`RunReport`.
 
-    workers: LocalCluster size (default: one per core); 0 runs the chunks in this
-    process, without Dask. scheduler: address of a running Dask scheduler (its workers
-    need dea_twin installed). client: an existing distributed.Client (tests,
+    workers: LocalCluster size (default: one per core, or this process alone when the
+    study is estimated to take at most IN_PROCESS_SECONDS); 0 runs the chunks in this
+    process, without Dask. A cluster of our own starts in a thread while this process
+    solves the first chunks (see _run_booting). scheduler: address of a running Dask
+    scheduler (its workers need dea_twin installed). client: an existing distributed.Client (tests,
     benchmarks). chunk_size: scenes per chunk (default: the study file's, else the
     earlier run's in ``directory``, else ``default_chunk_size``). max_chunks: compute at
     most this many chunks, then stop (resumable). A chunk that still fails after
@@ -177,58 +204,120 @@ def run_study(study: Study, directory: str, *, workers: int | None = None,
         chunk_size = output.written_chunk_size(directory, study)   # resume as cut before
     p = plan(study, chunk_size)
     meta = output.study_metadata(study, p.chunk_size, len(p.chunks))
-    done = output.prepare(directory, study, p.chunk_size, len(p.chunks))
+    done, bad = output.prepare(directory, study, p.chunk_size, p.chunks)
     pending = [i for i in range(len(p.chunks)) if i not in done]
     stopped = max_chunks is not None and len(pending) > max_chunks
     if stopped:
         pending = pending[:max_chunks]
     bar = _progress(progress, sum(len(p.chunks[i]) for i in pending), study)
+    small = serial_seconds(sum(len(p.chunks[i]) for i in pending), study.n) <= IN_PROCESS_SECONDS
+    local = scheduler is None and client is None and (workers == 0 or workers is None and small)
     computed: list[int] = []
     n_workers = None
     try:
-        if pending and workers == 0 and scheduler is None and client is None:
-            for i in pending:
-                output.write_part(directory, i, solve_chunk(p.task(i)), meta)
-                computed.append(i)
-                bar.update(len(p.chunks[i]))
+        if pending and local:
+            computed = _run_here(p, pending, directory, meta, bar)
+        elif pending and client is not None:
+            n_workers = len(client.scheduler_info().get('workers', {}))
+            computed = _run_on(client, p, pending, directory, meta, retries, bar)
         elif pending:
-            with _client(client, workers, scheduler) as c:
-                n_workers = len(c.scheduler_info().get('workers', {}))
-                computed = _run_on(c, p, pending, directory, meta, retries, bar)
+            computed, n_workers = _run_booting(p, pending, directory, meta, retries, bar,
+                                               workers, scheduler)
     finally:
         bar.close()
-    rows, rows_ok = _count(directory)
+    rows, rows_ok = _count(directory, len(p.chunks))
     return RunReport(directory=directory, scenes=study.scenes, chunks=len(p.chunks),
                      chunk_size=p.chunk_size, computed=tuple(sorted(computed)),
                      skipped=tuple(sorted(done)), rows=rows, rows_ok=rows_ok,
                      elapsed=time.perf_counter() - t0, workers=n_workers, scheduler=scheduler,
                      status=1 if stopped else 0,
                      message=(f'stopped after {max_chunks} chunks (rerun to resume)'
-                              if stopped else ''))
+                              if stopped else ''), recomputed=bad)
 
 
-@contextlib.contextmanager
-def _client(client, workers: int | None, scheduler: str | None):
-    """The given client, or one of our own (on ``scheduler``, or on a new LocalCluster),
-    closed with its cluster on the way out."""
-    if client is not None:
-        yield client
-        return
-    from distributed import Client
-    cluster = None if scheduler is not None else local_cluster(workers or os.cpu_count() or 1)
+def serial_seconds(scenes: int, n: int) -> float:
+    """Rough time [s] of ``scenes`` cold-start scenes of N = n taxels in one process
+    (PER_SCENE_S + n PER_TAXEL_S each: the chunk rates of docs/BENCHMARKS.md,
+    0.57 ms per scene at N = 3 and 3.7 ms at N = 100, fitted by a line)."""
+    return scenes * (PER_SCENE_S + n * PER_TAXEL_S)
+
+
+def _run_here(p: Plan, pending: list[int], directory: str, meta: dict, bar,
+              until=None) -> list[int]:
+    """Solve and write the pending chunks in this process, in order, until ``until()``
+    is true (checked between chunks); returns the chunks written (removed from
+    ``pending``)."""
+    computed = []
+    while pending and not (until is not None and until()):
+        i = pending.pop(0)
+        output.write_part(directory, i, solve_chunk(p.task(i)), meta)
+        computed.append(i)
+        bar.update(len(p.chunks[i]))
+    return computed
+
+
+def _run_booting(p: Plan, pending: list[int], directory: str, meta: dict, retries: int, bar,
+                 workers: int | None, scheduler: str | None) -> tuple[list[int], int]:
+    """Start a cluster of our own (or connect to ``scheduler``) in a thread, solving
+    chunks in this process meanwhile; the chunks left go to the cluster once it is up.
+
+    The start is the cost this hides: a LocalCluster's worker processes each import
+    dea_twin and numba (~2.5 s on a quiet 2-core machine, measured; ~10 s under load),
+    and this process would wait idle for it. It stops solving at the first chunk end
+    after the cluster is up (a chunk: ~0.4 s at N = 3). Returns (computed, workers)."""
+    from concurrent.futures import ThreadPoolExecutor
+    pending = list(pending)
+    pool = ThreadPoolExecutor(1, thread_name_prefix='dea-twin-cluster-start')
+    boot = pool.submit(_connect, workers, scheduler)
+    pool.shutdown(wait=False)
     try:
+        computed = _run_here(p, pending, directory, meta, bar, until=boot.done)
+        c, cluster = boot.result()          # StudyError when it could not start
+    except BaseException:
+        _close(*_when_up(boot))             # never leave a cluster running behind us
+        raise
+    try:
+        n_workers = len(c.scheduler_info().get('workers', {}))
+        if pending:
+            computed += _run_on(c, p, pending, directory, meta, retries, bar)
+    finally:
+        _close(c, cluster)
+    return computed, n_workers
+
+
+def _when_up(boot) -> tuple[Any, Any]:
+    """(client, cluster) of a start that may still be under way, (None, None) if it failed."""
+    try:
+        return boot.result()
+    except BaseException:
+        return None, None
+
+
+def _connect(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
+    """(client, cluster): a client on ``scheduler``, or on a new LocalCluster (cluster
+    None for a scheduler); StudyError when it cannot connect."""
+    from distributed import Client
+    cluster = None
+    try:
+        if scheduler is None:
+            cluster = local_cluster(workers or os.cpu_count() or 1)
         own = (Client(scheduler, timeout=CONNECT_TIMEOUT) if scheduler is not None
                else Client(cluster))
-    except (OSError, ValueError, TypeError) as e:   # refused, timed out, a bad address
-        if cluster is not None:
-            cluster.close()
+    except (OSError, ValueError, TypeError, RuntimeError) as e:   # refused, timed out, bad address,
+        # or a nanny that failed to start its worker
+        _close(None, cluster)
         where = f'the Dask scheduler {scheduler!r}' if scheduler is not None else 'the cluster'
         raise StudyError(f"cannot connect to {where}: {' '.join(str(e).split())[:200]}"
                          ) from None
+    return own, cluster
+
+
+def _close(client, cluster) -> None:
+    """Close our client, then our cluster (either may be None)."""
     try:
-        yield own
+        if client is not None:
+            client.close()
     finally:
-        own.close()
         if cluster is not None:
             cluster.close()
 
@@ -263,11 +352,14 @@ def _run_on(client, p: Plan, pending: list[int], directory: str, meta: dict, ret
     return computed
 
 
-def _count(directory: str) -> tuple[int, int]:
-    """(rows, rows with ok) over the parts written so far (their ok column only)."""
+def _count(directory: str, chunks: int) -> tuple[int, int]:
+    """(rows, rows with ok) over this plan's parts written so far (their ok column only;
+    a part of another chunk count, or not a regular file, is not read)."""
     import pyarrow.parquet as pq
     rows = ok = 0
-    for path in output.parts(directory).values():
+    for index, path in output.parts(directory).items():
+        if index >= chunks or output.regular_size(path, 'part file') is None:
+            continue
         try:
             t = pq.read_table(path, columns=['ok'])
         except (OSError, ValueError) as e:     # pyarrow's errors are both

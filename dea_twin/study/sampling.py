@@ -10,9 +10,9 @@ sampling noise). Scene ``s = g * samples + j`` is draw ``j`` at grid point ``g``
 
 Solve order: the scenes are walked in a snake (boustrophedon) order over the grid,
 and, within a grid point, along the first principal axis of the draws; the walk is
-cut into chunks of consecutive scenes, and each chunk is re-ordered into a
-nearest-neighbour tour, so that with `warm_start: true` each solve starts from a
-neighbour in parameter space.
+cut into chunks of consecutive scenes, and with `warm_start: true` each chunk is walked
+along a nearest-neighbour tour (in the worker), so that each solve starts from a
+neighbour in parameter space; cold starts are independent of the order.
 The order depends only on the study and the chunk size, never on scheduling.
 """
 
@@ -25,11 +25,16 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import StudyError
-from .spec import KEY_BY_NAME, Study, Variable
+from .spec import KEY_BY_NAME, Study, Variable, breaks_rule
 
-# Default chunk: about this many taxel-solves' worth of scenes (N = 3: 666 scenes).
-CHUNK_TAXELS = 2000
-CHUNK_MIN, CHUNK_MAX = 8, 1000
+# Default chunk: about this many taxel-solves' worth of scenes (N = 3: 1000, the cap;
+# N = 100: 200). A chunk's fixed cost (its table, digest and Parquet file: ~7 columns
+# per taxel) grows with N as a scene's solve does, ~40 scenes' worth at any N
+# (measured at N = 100: ~150 ms a chunk against 3.7 ms a scene), so a chunk of
+# 2000 / N scenes (20 at N = 100) cost 3x the loop per scene; 20000 / N keeps it
+# within ~20 %.
+CHUNK_TAXELS = 20_000
+CHUNK_MIN, CHUNK_MAX = 64, 1000
 # ... but up to this many chunks (of CHUNK_MIN or more), so that workers share a small study.
 MIN_CHUNKS = 16
 
@@ -89,23 +94,9 @@ def probabilities(study: Study) -> np.ndarray:
 
 
 def _check_rule(study: Study, v: Variable, x: np.ndarray) -> None:
-    """Every draw obeys its key's rule and bounds (MODEL.md section 9, the ``Key`` of
-    dea_twin/model/scene.py), or StudyError naming the key."""
-    key = KEY_BY_NAME[v.key]
-    rule = key.rule
-    low, high = getattr(key, 'bounds', None) or (-np.inf, np.inf)
-    inside = (x >= low) & (x <= high)
-    if rule == 'positive':
-        good, text = (x > 0) & inside, '> 0'
-    elif rule == 'nonnegative':
-        good, text = (x == 0) | ((x >= 0) & inside), '>= 0'
-    elif rule == 'fraction':
-        good, text = (x > 0) & (x <= 1) & inside, 'in (0, 1]'
-    else:
-        good, text = inside, 'finite'
-    if np.isfinite(low) or np.isfinite(high):
-        text += f' and within [{low:g}, {high:g}]'
-    bad = ~(good & np.isfinite(x))
+    """Every draw obeys its key's rule and bounds (spec.breaks_rule), or StudyError
+    naming the key."""
+    bad, text = breaks_rule(KEY_BY_NAME[v.key], x)
     if bad.any():
         j = int(np.argwhere(bad)[0][0])
         n_bad = int(bad.any(axis=1).sum())
@@ -185,8 +176,11 @@ def solve_order(samples: Samples) -> np.ndarray:
     return np.lexsort((rank, grid_pos[g]))
 
 
-def _tour(unit: np.ndarray) -> np.ndarray:
-    """A greedy nearest-neighbour tour through the rows of unit, from row 0."""
+def tour(unit: np.ndarray) -> np.ndarray:
+    """A greedy nearest-neighbour tour through the rows of unit (m, d), from row 0:
+    the solve order of a warm-started chunk. O(m^2): ~10 ms for m = 667, so it runs in
+    the worker with its chunk, not for every chunk in the client (1500 chunks of a 1e6
+    scene study: 15 s of the client's time before the first task)."""
     from scipy.spatial.distance import cdist
     m = unit.shape[0]
     if m <= 2 or unit.shape[1] == 0:
@@ -205,12 +199,9 @@ def _tour(unit: np.ndarray) -> np.ndarray:
 
 
 def chunks(samples: Samples, chunk_size: int) -> tuple[np.ndarray, ...]:
-    """The chunks of a study: scene indices, each array in its solve order."""
+    """The chunks of a study: scene indices, consecutive pieces of the solve order (a
+    warm-started chunk is then walked along :func:`tour`)."""
     if chunk_size < 1:
         raise StudyError(f'chunk size {chunk_size} must be >= 1')
     order = solve_order(samples)
-    out = []
-    for start in range(0, order.size, chunk_size):
-        piece = order[start:start + chunk_size]
-        out.append(piece[_tour(samples.unit[piece])])
-    return tuple(out)
+    return tuple(order[start:start + chunk_size] for start in range(0, order.size, chunk_size))

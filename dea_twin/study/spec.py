@@ -26,7 +26,10 @@ junction for ``frame_stiffness``); otherwise one value is drawn and broadcast.
 
 Everything is checked before any solve: an unknown key, a bad distribution, an empty
 variable list, a variable that is not a scene key or a value outside its key's rule
-raises :class:`StudyError` with one line naming the file and the key.
+raises :class:`StudyError` with one line naming the file and the key. A study has at
+most MAX_SCENES scenes and MAX_VALUES values (scenes times values per scene), and its
+grid points are checked at once (:func:`breaks_rule`), so the checks take bounded time
+and memory.
 """
 
 from __future__ import annotations
@@ -43,7 +46,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..model.errors import SceneError
-from ..model.scene import KEYS, Scene, load_scene, read_yaml_document
+from ..model.scene import (KEYS, MAX_SHOWN, Scene, load_scene, read_yaml_document, rule_text,
+                           shown, shown_text)
 from .errors import StudyError
 
 KEY_BY_NAME = {k.name: k for k in KEYS}
@@ -63,6 +67,13 @@ OUTPUTS = ('stroke', 'G', 'theta', 'capacitance', 'ok', 'physical', 'iterations'
 DEFAULT_OUTPUTS = OUTPUTS
 # Keys a study may not vary: the taxel count fixes the commands and the columns.
 FIXED_KEYS = ('taxels',)
+# Scenes per study, and scenes x values per scene, at most. The plan holds ~50 bytes
+# per scene and value ((scenes, d) probabilities, values and unit coordinates;
+# measured: a 1e6-scene N = 3 study of 6 drawn values plans in 4 s and 0.31 GB above
+# the interpreter), so 2.4e7 values stay within ~1.3 GB; 4e6 scenes are ~40 min of one
+# worker at N = 3. Split a bigger study into several of other seeds.
+MAX_SCENES = 4_000_000
+MAX_VALUES = 24_000_000
 
 
 @dataclass(frozen=True)
@@ -73,7 +84,7 @@ class Distribution:
     params: dict[str, float]        # its parameters, in the order of DISTRIBUTIONS
 
     def frozen(self):
-        """The scipy.stats frozen distribution."""
+        """The scipy.stats frozen distribution (what :meth:`ppf` equals, bit for bit)."""
         from scipy import stats
         p = self.params
         if self.name == 'normal':
@@ -85,8 +96,25 @@ class Distribution:
         return stats.lognorm(s=p['sigma'], scale=p['median'])
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
-        """Values at the probabilities u (any shape, in (0, 1))."""
-        return self.frozen().ppf(u)
+        """Values at the probabilities u (any shape, in (0, 1)) [SI unit of the key].
+
+        The inverse CDFs written as scipy.stats computes them for u in (0, 1)
+        (``_ppf(u) * scale + loc``, the same operations in the same order, so the same
+        bits: test/test_hostile_study.py checks them against :meth:`frozen`), with
+        scipy.special only: importing scipy.stats costs ~0.8 s of a study's start-up
+        (measured, 2-core machine under load). Overflow (a lognormal of huge sigma)
+        gives inf without a warning line; the key's rule then refuses it."""
+        from scipy.special import ndtri
+        p = self.params
+        with np.errstate(all='ignore'):
+            if self.name == 'normal':
+                return ndtri(u) * p['std'] + p['mean']
+            if self.name == 'uniform':
+                return u * (p['high'] - p['low']) + p['low']
+            if self.name == 'loguniform':
+                lo, hi = np.log(p['low']), np.log(p['high'])
+                return np.exp(lo + u * (hi - lo))
+            return np.exp(p['sigma'] * ndtri(u)) * p['median']
 
     def __str__(self) -> str:
         return f"{self.name}({', '.join(f'{k}={v:g}' for k, v in self.params.items())})"
@@ -192,9 +220,10 @@ def _plain(x: Any) -> Any:
 
 
 def _unknown(what: str, name: str, known) -> str:
-    close = difflib.get_close_matches(str(name), known, n=1)
+    close = difflib.get_close_matches(str(name)[:MAX_SHOWN], known, n=1)
     hint = f"; did you mean '{close[0]}'?" if close else ''
-    return f"unknown {what} '{name}'{hint} (known: {', '.join(known)})"
+    label = f"'{shown_text(name)}'" if isinstance(name, str) else shown(name)
+    return f"unknown {what} {label}{hint} (known: {', '.join(known)})"
 
 
 class _Checker:
@@ -207,15 +236,21 @@ class _Checker:
         raise StudyError(f"study file '{self.path}': {message}")
 
     def number(self, value: Any, where: str) -> float:
+        """``value`` as a finite float; an int beyond the floats (400 digits) is refused
+        as not finite (float() of it raised OverflowError, a traceback)."""
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(f'{where}: value {value!r} is not a number')
-        if not math.isfinite(value):
-            self.fail(f'{where}: value {value!r} must be finite')
-        return float(value)
+            self.fail(f'{where}: value {shown(value)} is not a number')
+        try:
+            x = float(value)
+        except OverflowError:
+            x = math.inf
+        if not math.isfinite(x):
+            self.fail(f'{where}: value {shown(value)} must be finite')
+        return x
 
     def integer(self, value: Any, where: str, low: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            self.fail(f'{where}: value {value!r} must be a whole number >= {low}')
+            self.fail(f'{where}: value {shown(value)} must be a whole number >= {low}')
         return int(value)
 
 
@@ -247,11 +282,11 @@ def parse_study(doc: Any, path: str, text: str = '') -> Study:
     # -- the base scene ------------------------------------------------------------------
     scene_rel = doc['scene']
     if not isinstance(scene_rel, str) or not scene_rel:
-        c.fail(f"key 'scene': value {scene_rel!r} must be a scene file path")
+        c.fail(f"key 'scene': value {shown(scene_rel)} must be a scene file path")
     scene_path = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(path)), scene_rel))
     fixed = doc.get('set') or {}
     if not isinstance(fixed, dict):
-        c.fail(f"key 'set': value {fixed!r} must be a mapping of scene keys")
+        c.fail(f"key 'set': value {shown(fixed)} must be a mapping of scene keys")
     try:
         scene = load_scene(scene_path, **fixed)
     except SceneError as e:
@@ -267,12 +302,12 @@ def parse_study(doc: Any, path: str, text: str = '') -> Study:
         chunk_size = c.integer(chunk_size, "key 'chunk_size'", 1)
     warm_start = doc.get('warm_start', False)
     if not isinstance(warm_start, bool):
-        c.fail(f"key 'warm_start': value {warm_start!r} must be true or false")
+        c.fail(f"key 'warm_start': value {shown(warm_start)} must be true or false")
 
     # -- variables -----------------------------------------------------------------------
     raw_vars = doc['variables']
     if not isinstance(raw_vars, dict):
-        c.fail(f"key 'variables': expected a mapping of scene keys, got {raw_vars!r}")
+        c.fail(f"key 'variables': expected a mapping of scene keys, got {shown(raw_vars)}")
     if not raw_vars:
         c.fail("key 'variables': the variable list is empty (name at least one scene key)")
     variables = tuple(_variable(c, scene, key, spec) for key, spec in raw_vars.items())
@@ -281,6 +316,9 @@ def parse_study(doc: Any, path: str, text: str = '') -> Study:
         if 'samples' not in doc:
             c.fail("key 'samples': missing (the number of draws of the distributions)")
         samples = c.integer(doc['samples'], "key 'samples'", 1)
+        if samples > MAX_SCENES:
+            c.fail(f"key 'samples': {samples} draws are more than a study's {MAX_SCENES} scenes "
+                   '(split the study into several of other seeds)')
     else:
         if 'samples' in doc and doc['samples'] != 1:
             c.fail("key 'samples': no variable has a distribution, so there is nothing to draw "
@@ -292,6 +330,14 @@ def parse_study(doc: Any, path: str, text: str = '') -> Study:
     if not isinstance(raw_cmds, list) or not raw_cmds:
         c.fail("key 'commands': expected a non-empty list of {activation: [...]} or "
                "{voltage: [...]}")
+    scenes = samples * math.prod(len(v.grid) for v in variables if v.grid is not None)
+    values = sum(v.size for v in variables)
+    if scenes > MAX_SCENES or scenes * values > MAX_VALUES:
+        sizes = ' x '.join([str(samples)] * (samples > 1) +
+                           [str(len(v.grid)) for v in variables if v.grid is not None])
+        c.fail(f'the study has {sizes} = {scenes} scenes of {values} values each, more than '
+               f'{MAX_SCENES} scenes or {MAX_VALUES} values (split it into several studies '
+               'of other seeds)')
     commands = tuple(_command(c, scene, i, item) for i, item in enumerate(raw_cmds))
     outputs = doc.get('outputs', list(DEFAULT_OUTPUTS))
     if not isinstance(outputs, list) or not outputs:
@@ -317,10 +363,10 @@ def _variable(c: _Checker, scene: Scene, key: Any, spec: Any) -> Variable:
     k = KEY_BY_NAME[key]
     if not isinstance(spec, dict):
         c.fail(f'{where}: expected a mapping {{distribution: ...}} or {{grid: [...]}}, '
-               f'got {spec!r}')
+               f'got {shown(spec)}')
     per_taxel = spec.get('per_taxel', False)
     if not isinstance(per_taxel, bool):
-        c.fail(f"{where}: 'per_taxel' must be true or false, got {per_taxel!r}")
+        c.fail(f"{where}: 'per_taxel' must be true or false, got {shown(per_taxel)}")
     if per_taxel and k.shape == 'global':
         c.fail(f"{where}: 'per_taxel' is for keys with one value per taxel or junction; "
                f"'{key}' has one value for the scene")
@@ -338,18 +384,73 @@ def _variable(c: _Checker, scene: Scene, key: Any, spec: Any) -> Variable:
     for s in spec:
         if s not in (kind, 'per_taxel'):
             c.fail(f'{where}: ' + _unknown('setting', s, (kind, 'per_taxel')))
-    grid = _grid(c, where, kind, spec[kind], size)
-    for point in grid:                    # each value checked by the scene's own rules
-        try:
-            scene.replace(**{key: list(point) if isinstance(point, tuple) else point})
-        except SceneError as e:
-            c.fail(f'{where}: grid value {point!r}: {e}')
+    grid = _grid(c, where, kind, spec[kind], size, per_taxel)
+    _check_grid(c, where, scene, k, grid)
     return Variable(key=key, distribution=None, grid=grid, per_taxel=per_taxel, size=size)
+
+
+def breaks_rule(key, x: np.ndarray) -> tuple[np.ndarray, str]:
+    """(bad, text): where the values x (any shape) [SI unit of the key] break the key's
+    rule and bounds (MODEL.md section 9, the ``Key`` of dea_twin/model/scene.py), and
+    the rule in words. Vectorised, so a million draws or grid points cost milliseconds
+    (Scene.replace checks one value in ~30 us). A key that is not a number ('choice',
+    'flag') has every value bad: its values go through Scene.replace instead."""
+    low, high = key.bounds or (-np.inf, np.inf)
+    with np.errstate(invalid='ignore'):
+        inside = (x >= low) & (x <= high)
+        if key.rule == 'positive':
+            good, text = (x > 0) & inside, '> 0'
+        elif key.rule == 'nonnegative':
+            good, text = (x == 0) | ((x >= 0) & inside), '>= 0'
+        elif key.rule == 'fraction':
+            good, text = (x > 0) & (x <= 1) & inside, 'in (0, 1]'
+        elif key.rule == 'count':
+            good, text = inside & (x == np.floor(x)), 'a whole number'
+        elif key.rule == 'finite':
+            good, text = inside, 'finite'
+        else:
+            good, text = np.zeros(np.shape(x), bool), rule_text(key)
+    if np.isfinite(low) or np.isfinite(high):
+        text += f' and within [{low:g}, {high:g}]'
+    return ~(good & np.isfinite(x)), text
+
+
+def _check_grid(c: _Checker, where: str, scene: Scene, k, grid: tuple) -> None:
+    """Every grid point obeys the key's rule, in bounded time, or StudyError naming the
+    first point that does not, with the scene's own message (Scene.replace).
+
+    Numbers (and per-taxel tuples of numbers) are checked at once by
+    :func:`breaks_rule`; any other value (a word of a 'choice' key, a flag) by
+    Scene.replace, once per distinct value. A 1e7-point linspace took > 90 s point by
+    point; the check now costs ~1 s per 1e7 points."""
+    def refuse(point: Any) -> None:
+        try:
+            scene.replace(**{k.name: list(point) if isinstance(point, tuple) else point})
+        except SceneError as e:
+            c.fail(f'{where}: grid value {shown(point)}: {e}')
+
+    numbers = all(isinstance(p, (float, tuple)) for p in grid)
+    if numbers and k.rule not in ('choice', 'flag'):
+        bad, text = breaks_rule(k, np.asarray(grid, dtype=float).reshape(len(grid), -1))
+        rows = np.flatnonzero(bad.any(axis=1))
+        if rows.size:
+            point = grid[int(rows[0])]
+            refuse(point)             # the scene's own message
+            c.fail(f'{where}: grid value {shown(point)} breaks the rule of the scene key '
+                   f'(value must be {text})')
+        refuse(grid[0])               # a rule breaks_rule does not know
+        return
+    seen: set = set()
+    for point in grid:
+        tag = (type(point).__name__, repr(point)[:MAX_SHOWN])
+        if tag not in seen:
+            seen.add(tag)
+            refuse(point)
 
 
 def _distribution(c: _Checker, where: str, k, spec: dict) -> Distribution:
     name = spec['distribution']
-    if name not in DISTRIBUTIONS:
+    if not isinstance(name, str) or name not in DISTRIBUTIONS:
         c.fail(f'{where}: ' + _unknown('distribution', name, DISTRIBUTIONS))
     if k.rule not in ('positive', 'nonnegative', 'finite', 'fraction'):
         c.fail(f"{where}: a distribution needs a real-valued key; '{k.name}' is a "
@@ -373,24 +474,31 @@ def _distribution(c: _Checker, where: str, k, spec: dict) -> Distribution:
     return Distribution(name, p)
 
 
-def _grid(c: _Checker, where: str, kind: str, raw: Any, size: int) -> tuple:
+def _grid(c: _Checker, where: str, kind: str, raw: Any, size: int, per_taxel: bool) -> tuple:
+    """The grid points: floats or words (a tuple of ``size`` floats each per taxel)."""
     if kind == 'grid':
         if not isinstance(raw, list) or not raw:
-            c.fail(f"{where}: 'grid' must be a non-empty list of values, got {raw!r}")
-        if size > 1:
+            c.fail(f"{where}: 'grid' must be a non-empty list of values, got {shown(raw)}")
+        if per_taxel:
             for v in raw:
                 if not isinstance(v, list) or len(v) != size:
                     c.fail(f"{where}: with per_taxel each grid value is a list of {size}, "
-                           f"got {v!r}")
+                           f"got {shown(v)}")
             return tuple(tuple(c.number(x, where) for x in v) for v in raw)
-        return tuple(float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+        for v in raw:
+            if isinstance(v, (list, dict)):
+                c.fail(f'{where}: grid value {shown(v)} must be a single value (one value per '
+                       "taxel or junction: 'per_taxel: true' and a list per grid value)")
+        return tuple(c.number(v, where) if isinstance(v, int) and not isinstance(v, bool) else v
                      for v in raw)
     if not isinstance(raw, list) or len(raw) != 3:
-        c.fail(f"{where}: '{kind}' must be [start, stop, num], got {raw!r}")
-    if size > 1:
+        c.fail(f"{where}: '{kind}' must be [start, stop, num], got {shown(raw)}")
+    if per_taxel:
         c.fail(f"{where}: '{kind}' gives scalars; with per_taxel write the lists under 'grid'")
     start, stop = c.number(raw[0], f"{where}: {kind} start"), c.number(raw[1], f'{where}: {kind} stop')
     num = c.integer(raw[2], f'{where}: {kind} num', 1)
+    if num > MAX_SCENES:
+        c.fail(f"{where}: {kind} num {num} is more than a study's {MAX_SCENES} scenes")
     if kind == 'geomspace' and not (start > 0 and stop > 0):
         c.fail(f"{where}: geomspace needs start and stop > 0")
     values = (np.linspace if kind == 'linspace' else np.geomspace)(start, stop, num)
@@ -400,12 +508,13 @@ def _grid(c: _Checker, where: str, kind: str, raw: Any, size: int) -> tuple:
 def _command(c: _Checker, scene: Scene, i: int, item: Any) -> Command:
     where = f'command {i}'
     if not isinstance(item, dict) or len(item) != 1:
-        c.fail(f'{where}: expected {{activation: [...]}} or {{voltage: [...]}}, got {item!r}')
+        c.fail(f'{where}: expected {{activation: [...]}} or {{voltage: [...]}}, got {shown(item)}')
     (kind, values), = item.items()
     if kind not in ('activation', 'voltage'):
         c.fail(f'{where}: ' + _unknown('command kind', kind, ('activation', 'voltage')))
     if not isinstance(values, list) or len(values) != scene.n:
-        c.fail(f'{where}: {kind} {values!r} must be a list of {scene.n} values (one per taxel)')
+        c.fail(f'{where}: {kind} {shown(values)} must be a list of {scene.n} values '
+               '(one per taxel)')
     vals = tuple(c.number(v, f'{where}: {kind}') for v in values)
     if kind == 'activation' and not all(0.0 <= v <= 1.0 for v in vals):
         c.fail(f'{where}: activation {list(vals)} must lie in [0, 1]')

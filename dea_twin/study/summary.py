@@ -14,7 +14,6 @@ against the variables most rank-correlated with them, pass and fail in two colou
 
 from __future__ import annotations
 
-import contextlib
 import fnmatch
 import os
 import re
@@ -22,8 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.scene import shown
 from .errors import StudyError
-from .output import read_results
+from .output import atomic_write, read_results, regular_size
 
 _SPEC = re.compile(r'^\s*([A-Za-z_][\w*]*)\s*(>=|<=|>|<)\s*([-+0-9.eE]+)\s*$')
 _OPS = {'>=': np.greater_equal, '<=': np.less_equal, '>': np.greater, '<': np.less}
@@ -92,22 +92,42 @@ def parse_spec(texts: list[str] | str | None) -> tuple[Spec, ...]:
         for part in text.split(','):
             m = _SPEC.match(part)
             if not m:
-                raise StudyError(f"spec {part.strip()!r}: expected COLUMN OP NUMBER with OP one "
-                                 "of >=, <=, >, < (e.g. 'stroke_2>=5e-6')")
+                raise StudyError(f"spec {shown(part.strip())}: expected COLUMN OP NUMBER with "
+                                 "OP one of >=, <=, >, < (e.g. 'stroke_2>=5e-6')")
             try:
                 threshold = float(m.group(3))
             except ValueError:
-                raise StudyError(f'spec {part.strip()!r}: {m.group(3)!r} is not a number') from None
+                raise StudyError(f'spec {shown(part.strip())}: {shown(m.group(3))} is not a '
+                                 'number') from None
             out.append(Spec(m.group(1), m.group(2), threshold))
     return tuple(out)
 
 
-def _columns_of(spec: Spec, names: list[str]) -> list[str]:
+def _columns_of(spec: Spec, table) -> list[str]:
+    """The numeric columns the spec names; StudyError when there is none, or when it
+    names a text column (e.g. 'message')."""
+    names = table.column_names
     cols = [n for n in names if fnmatch.fnmatchcase(n, spec.column)]
     if not cols:
         raise StudyError(f"spec '{spec}': no column '{spec.column}' in the results "
                          f"(columns: {', '.join(names)})")
+    numeric = [n for n in names if _is_numeric(table.schema.field(n).type)]
+    for n in cols:
+        if n not in numeric:
+            raise StudyError(f"spec '{spec}': column '{n}' holds {table.schema.field(n).type} "
+                             f"values, not numbers (numeric columns: {', '.join(numeric)})")
     return cols
+
+
+def _is_numeric(t) -> bool:
+    import pyarrow as pa
+    return pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_boolean(t)
+
+
+def _as_float(table, name: str) -> np.ndarray:
+    """(rows,) a numeric column as floats, NaN where null (bool: 0 / 1)."""
+    import pyarrow as pa
+    return table.column(name).cast(pa.float64()).to_numpy(zero_copy_only=False)
 
 
 def _wilson(k: int, n: int) -> tuple[float, float]:
@@ -121,7 +141,6 @@ def _wilson(k: int, n: int) -> tuple[float, float]:
 def summarize(directory: str, specs: list[str] | str | tuple[Spec, ...] | None = None,
               plots: bool = True) -> Summary:
     """Yield against the spec per command (and over all commands), figures in directory."""
-    import json
     table, meta = read_results(directory)
     if specs and isinstance(next(iter(specs)) if not isinstance(specs, str) else specs, Spec):
         parsed = tuple(specs)
@@ -129,18 +148,17 @@ def summarize(directory: str, specs: list[str] | str | tuple[Spec, ...] | None =
         parsed = parse_spec(specs)
     names = table.column_names
     data = {n: table.column(n).to_numpy(zero_copy_only=False) for n in names}
-    labels = json.loads(meta.get('commands', '[]'))
+    labels = meta['commands']
     command = data['command'].astype(int)
     scene = data['scene'].astype(int)
     ok = data['ok'].astype(bool)
-    physical = data.get('physical')
-    unphysical = (np.array([p is not None and not bool(p) for p in physical], dtype=bool)
-                  if physical is not None else np.zeros_like(ok))
+    unphysical = (_as_float(table, 'physical') == 0 if 'physical' in names
+                  else np.zeros_like(ok))        # null (not ok) is NaN: not unphysical
     passed = ok & ~unphysical
     spec_cols: list[str] = []
     for s in parsed:
-        for col in _columns_of(s, names):
-            x = np.asarray(data[col], dtype=float)
+        for col in _columns_of(s, table):
+            x = _as_float(table, col)
             with np.errstate(invalid='ignore'):
                 passed &= _OPS[s.op](x, s.threshold)
             spec_cols.append(col)
@@ -149,7 +167,7 @@ def summarize(directory: str, specs: list[str] | str | tuple[Spec, ...] | None =
     for c in commands:
         sel = command == c
         k, n = int(passed[sel].sum()), int(sel.sum())
-        label = f'{c}: {labels[c]}' if c < len(labels) else str(c)
+        label = f'{c}: {labels[c]}' if 0 <= c < len(labels) else str(c)
         yields.append(CommandYield(c, label, n, int(ok[sel].sum()), int(unphysical[sel].sum()),
                                    k, _wilson(k, n)))
     scenes = np.unique(scene)
@@ -167,7 +185,7 @@ def summarize(directory: str, specs: list[str] | str | tuple[Spec, ...] | None =
     figures: tuple[str, ...] = ()
     if plots:
         interest = list(dict.fromkeys(spec_cols)) or [n for n in names if n.startswith('stroke_')]
-        variables = _by_influence(data, json.loads(meta.get('variables', '[]')),
+        variables = _by_influence(data, meta['variables'],
                                   interest[0] if interest else None, ok)
         # the first MAX_PANELS commands too: a figure row per command of a study of a
         # thousand commands took minutes and gigabytes
@@ -259,7 +277,7 @@ def _plot(directory, data, interest, variables, specs, commands, labels, passed)
                         ax.set_ylabel(col)
                     ax.grid(True, alpha=0.3)
             axes[0][0].legend(fontsize=7, markerscale=2)
-            label = labels[c] if c < len(labels) else str(c)
+            label = labels[c] if 0 <= c < len(labels) else str(c)
             fig.suptitle(f'command {c}: {label}')
             path = os.path.join(directory, f'summary_scatter_{c}.png')
             _save(fig, path)
@@ -268,15 +286,13 @@ def _plot(directory, data, interest, variables, specs, commands, labels, passed)
 
 
 def _save(fig, path: str) -> None:
-    """``fig`` to ``path`` whole or not at all (a temporary file, then rename), closed."""
+    """``fig`` to ``path`` whole or not at all (output.atomic_write), closed. A path
+    that holds something other than a regular file is refused, never replaced."""
     import matplotlib.pyplot as plt
-    tmp = os.path.join(os.path.dirname(path), f'.{os.path.basename(path)}.{os.getpid()}.tmp.png')
     try:
-        fig.savefig(tmp, dpi=90)
-        os.replace(tmp, path)
+        regular_size(path, 'figure')
+        atomic_write(path, lambda f: fig.savefig(f, dpi=90, format='png'))
     except OSError as e:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
         raise StudyError(f"cannot write '{path}': {e.strerror or e}") from None
     finally:
         plt.close(fig)
