@@ -153,3 +153,31 @@ def test_a_sweep_that_does_not_solve_gives_the_stated_bound(capsys, scene_file):
         limit = j.find('limit')
         assert (float(limit.get('lower')), float(limit.get('upper'))) == (-0.018, 0.018)
     assert 'did not solve' in out
+
+
+def test_dynamic_scene_limits_hold_a_full_step(capsys):
+    """Issue 19: a 5000 V step on taxel 1 of the twin in time overshoots the static sweep
+    on taxels 2 and 3; the dynamic scene's URDF limits hold it (a fine Twin.simulate of
+    the step on and off, not the grid urdf uses) and the static limits do not."""
+    path = 'config/three_taxel_dynamic.yaml'
+    code, out, err = urdf(capsys, path)
+    assert code == 0 and err == '', err
+    joints = ET.fromstring(out).findall('joint')
+    lower = np.array([float(j.find('limit').get('lower')) for j in joints])
+    upper = np.array([float(j.find('limit').get('upper')) for j in joints])
+    assert 'dynamic envelope' in out
+    scene = dea_twin.load_scene(path)
+    step = np.array([scene.max_voltage, 0.0, 0.0])
+    t = np.arange(1, 6001) * 5e-5                   # 0.3 s at 50 us
+    on = dea_twin.Twin(scene).simulate(t, voltage=step)
+    twin = dea_twin.Twin(scene)
+    twin.update(voltage=step)
+    off = twin.simulate(t, voltage=np.zeros(3))
+    assert on.ok and off.ok
+    strokes = np.vstack([on.stroke, off.stroke])
+    assert np.all(strokes.min(axis=0) >= lower) and np.all(strokes.max(axis=0) <= upper)
+    # the static sweep's limits (the quarter-span margin) do not hold the step's overshoot
+    swept = swept_strokes(scene)
+    lo, hi = swept.min(axis=0), swept.max(axis=0)
+    pad = 0.25 * (hi - lo)
+    assert np.any(strokes.min(axis=0) < lo - pad) or np.any(strokes.max(axis=0) > hi + pad)

@@ -11,9 +11,15 @@ scene's ``command_interface`` (``effort`` [V] for 'voltage', ``position`` for
 
 Limits come from the scene: effort = ``max_voltage``; position = the strokes of a
 static sweep (the reference, each taxel alone and all taxels at full activation and
-at ``max_voltage``), widened by POSITION_MARGIN of their span, or, when a state of the
-sweep does not solve, +-``bias_free_length`` (a spacer that moved by its spring's
-free length would sit at the anchor); velocity = VELOCITY_LIMIT, a stated bound.
+at ``max_voltage``) and, for a scene with a time response (``dynamics`` not static),
+the dynamic envelope of the sweep's full steps: every stroke the time response passes
+through for each of those commands stepped on from rest at the reference and stepped
+off from rest at its equilibrium, over ENVELOPE_PERIODS periods of the lowest mode (a
+step overshoots: issue 19 measured -18.3 um on taxel 2 for a 5000 V step on taxel 1,
+against a static limit of -9.17 um). Widened by POSITION_MARGIN of their span, or, when
+a state of the sweep does not solve or a step does not integrate, +-``bias_free_length``
+(a spacer that moved by its spring's free length would sit at the anchor); velocity =
+VELOCITY_LIMIT, a stated bound.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.errors import DeaTwinError
+from ..model.response import simulate
 from ..model.scene import NODE_NAME
 from ..model.twin import Twin
 from .common import add_scene_arguments, scene_from_args
@@ -45,6 +52,12 @@ VELOCITY_LIMIT = 1.0          # [m/s]
 POSITION_MARGIN = 0.25        # of the swept stroke span, on each side
 SINGLE_TAXEL_SWEEP = 16       # each taxel alone is swept up to this many taxels
 COMMAND_INTERFACES = {'voltage': 'effort', 'activation': 'position'}
+# A step's envelope: this many periods of the lowest mode at the reference (the
+# overshoot peaks within the first two; the coupled taxels' beat within ~6 on the nominal
+# array), at SAMPLES_PER_PERIOD output times each (a peak sampled 1/40 period off is
+# 0.3 % low, inside the margin).
+ENVELOPE_PERIODS = 10
+SAMPLES_PER_PERIOD = 40
 
 
 @dataclass(frozen=True)
@@ -74,10 +87,28 @@ def sweep_commands(twin: Twin) -> list[dict[str, np.ndarray]]:
     return commands
 
 
+def step_envelope(twin: Twin, command: dict[str, np.ndarray]) -> np.ndarray | None:
+    """(K, N) strokes [m] of ``command`` stepped on from rest at the reference and
+    stepped off (every taxel to 0) from rest at its static equilibrium, over
+    ENVELOPE_PERIODS periods of the lowest mode; None when a step does not integrate."""
+    scene = twin.scene
+    f1 = float(np.min(np.abs(twin.modes().frequencies)))
+    count = ENVELOPE_PERIODS * SAMPLES_PER_PERIOD
+    t = np.linspace(0.0, ENVELOPE_PERIODS / max(f1, 1e-3), count + 1)[1:]
+    on = simulate(Twin(scene), t, **command)[0]
+    held = Twin(scene)
+    held.follow(*held.command(**command))
+    off = simulate(held, t, activation=np.zeros(scene.n))[0]
+    if not (on.ok and off.ok):
+        return None
+    return np.vstack([on.stroke, off.stroke])
+
+
 def joint_limits(twin: Twin) -> JointLimits:
     """The joints' limits from the scene (see the module docstring)."""
     scene = twin.scene
-    strokes = [np.zeros(scene.n)]
+    dynamic = scene.dynamics != 'static'
+    strokes = [np.zeros((1, scene.n))]
     swept = True
     for cmd in sweep_commands(twin):
         try:
@@ -85,21 +116,27 @@ def joint_limits(twin: Twin) -> JointLimits:
         except DeaTwinError:        # e.g. pull-in at max_voltage: not a state, skipped
             continue
         state = twin.solve(a, twin.reference.q, voltage=v)
-        if not state.ok:
+        envelope = step_envelope(twin, cmd) if dynamic and state.ok else None
+        if not state.ok or (dynamic and envelope is None):
             swept = False
             break
-        strokes.append(state.stroke)
+        strokes += [state.stroke[None, :]] + ([] if envelope is None else [envelope])
     if swept:
-        s = np.array(strokes)
+        s = np.vstack(strokes)
         lo, hi = s.min(axis=0), s.max(axis=0)
         pad = POSITION_MARGIN * np.maximum(hi - lo, 1e-9)
+        what = (f'the dynamic envelope of the full steps on and off of a static sweep of '
+                f'{len(sweep_commands(twin))} commands (the reference, full activation and '
+                f'max_voltage; {ENVELOPE_PERIODS} periods of the lowest mode each)'
+                if dynamic else
+                f'strokes of a static sweep of {len(strokes)} states (the reference, '
+                f'full activation and max_voltage)')
         return JointLimits(lo - pad, hi + pad, scene.max_voltage, VELOCITY_LIMIT,
-                           f'strokes of a static sweep of {len(strokes)} states (the reference, '
-                           f'full activation and max_voltage), widened by '
-                           f'{POSITION_MARGIN:g} of their span')
+                           f'{what}, widened by {POSITION_MARGIN:g} of their span')
     d = np.asarray(scene.bias_free_length, dtype=float)
     return JointLimits(-d, d.copy(), scene.max_voltage, VELOCITY_LIMIT,
-                       'a state of the static sweep did not solve: +-bias_free_length')
+                       'a state of the sweep did not solve (or a step did not integrate): '
+                       '+-bias_free_length')
 
 
 def _g(x: float) -> str:

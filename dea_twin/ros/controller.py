@@ -7,8 +7,9 @@ It waits until the twin (and, with ``--subscribers 2``, a recorder) has matched
 its command publishers, runs the script and prints one table row per step: the
 command and the strokes the twin reported at the end of the step. With ``--step``
 it sends one voltage step to a twin in time (``dynamics`` not static) and prints the
-strokes of its ``~/joint_states`` against their simulated time stamps, so the ringing
-shows.
+strokes of its ``~/joint_states`` against their simulated time stamps, one row per
+step the twin published (it publishes every step: ``--every S`` thins the rows to one
+per S seconds of simulated time), so the ringing shows.
 """
 
 from __future__ import annotations
@@ -24,8 +25,16 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
 from .convert import array_msg
 from .topics import TOPIC_BY_NAME
+
+# The step response's subscription keeps every step: reliable, 5 s of 1 kHz steps deep,
+# so a burst the twin publishes at once (a batch of steps) is never cut to the newest.
+EVERY_STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
 
 
 @dataclass
@@ -61,11 +70,11 @@ class ScriptedController(Node):
                                  TOPIC_BY_NAME['~/strokes'].qos)
         self.joints: list[tuple[float, list[float]]] = []   # (stamp [s], strokes [m])
         self.create_subscription(JointState, f'{node}/joint_states', self._on_joints,
-                                 TOPIC_BY_NAME['~/joint_states'].qos)
+                                 EVERY_STEP_QOS)
 
     def _on_joints(self, msg: JointState) -> None:
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        if not self.joints or stamp > self.joints[-1][0]:     # heartbeats may repeat one
+        if not self.joints or stamp > self.joints[-1][0]:     # a static twin's heartbeat repeats one
             self.joints.append((stamp, list(msg.position)))
 
     def _on_strokes(self, msg: Float64MultiArray) -> None:
@@ -106,8 +115,9 @@ class ScriptedController(Node):
         return [(t - t0, s) for t, s in self.joints if t > t0]
 
 
-def format_response(samples: list[tuple[float, list[float]]], every: float = 0.005) -> str:
-    """One row per ``every`` seconds of the step response (strokes in µm)."""
+def format_response(samples: list[tuple[float, list[float]]], every: float = 0.0) -> str:
+    """One row per state of the step response (strokes in µm), or with ``every`` > 0 at
+    most one per ``every`` seconds of simulated time."""
     if not samples:
         return 'no states after the step'
     n = len(samples[0][1])
@@ -145,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--timeout', type=float, default=20.0)
     p.add_argument('--step', metavar='V1,V2,...',
                    help='send this voltage step [V] to a twin in time and print its response')
+    p.add_argument('--every', type=float, default=0.0, metavar='S',
+                   help='with --step: a row every S seconds of simulated time (default: '
+                        'every step the twin published)')
     args = p.parse_args(argv)
     step = None
     if args.step is not None:
@@ -154,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f'controller: --step {args.step[:80]!r}: expected comma-separated volts',
                   file=sys.stderr)
             return 2
+    if not args.every >= 0:
+        print(f'controller: --every {args.every!r}: must be >= 0 seconds', file=sys.stderr)
+        return 2
     from .env import ensure_loopback
     ensure_loopback()
     rclpy.init()
@@ -164,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 1
         if step is not None:
-            print(format_response(node.step_response(step, args.hold)), flush=True)
+            print(format_response(node.step_response(step, args.hold), args.every), flush=True)
         else:
             steps = node.run(script(args.taxels, args.max_voltage), args.hold)
             print(format_table(steps), flush=True)

@@ -87,6 +87,19 @@ def joint_states(state: State, stamp: Time) -> JointState:
     return msg
 
 
+def stamped_values(values: np.ndarray, stamp: Time) -> JointState:
+    """(N,) per-taxel values as a stamped array: a JointState with names taxel_i and the
+    values as position (velocity and effort empty), frame dea_array. The stamped form of
+    ~/strokes [m] and ~/capacitance [F]: std_msgs has no stamped float array, and a
+    JointState is what plotting tools and ros2_control already read by header stamp."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = FRAME_ID
+    msg.name = taxel_names(len(values))
+    msg.position = np.asarray(values, dtype=float).tolist()
+    return msg
+
+
 def _color(r: float, g: float, b: float, a: float = 1.0) -> ColorRGBA:
     return ColorRGBA(r=r, g=g, b=b, a=a)
 

@@ -81,8 +81,9 @@ def run_session(out_dir: pathlib.Path) -> int:
     1. The static twin (config/three_taxel.yaml) driven through each taxel in turn:
        out_dir/demo (a rosbag2 bag folder) and demo.png.
     2. The twin in time (config/three_taxel_dynamic.yaml): a 4000 V step on taxel 1,
-       the states published at 1 kHz of simulated time, so the spacers' ringing at
-       ~100-200 Hz shows in out_dir/step and step.png.
+       every 1 ms step published (the twin in time publishes each step; the scene's
+       own 10 Hz heartbeat does not apply), so the spacers' ringing at ~100-200 Hz
+       shows in out_dir/step and step.png; the table prints one row per 5 ms.
     """
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -92,9 +93,9 @@ def run_session(out_dir: pathlib.Path) -> int:
         return rc
     print()
     return _session(out_dir, 'step', DYNAMIC_SCENE,
-                    ['--subscribers', '2', '--step', '4000,0,0', '--timeout', '120'],
-                    'Step response in simulated time (dea_twin in time over ROS 2):',
-                    twin_args=('-p', 'publish_rate:=1000.0'))
+                    ['--subscribers', '2', '--step', '4000,0,0', '--timeout', '120',
+                     '--every', '0.005'],
+                    'Step response in simulated time (dea_twin in time over ROS 2):')
 
 
 if __name__ == '__main__':

@@ -1,7 +1,8 @@
 """The twin served live to Foxglove over its WebSocket protocol (``run SCENE --foxglove [PORT]``).
 
 No ROS install is needed on the viewer's side: Foxglove connects to
-``ws://127.0.0.1:PORT`` (``foxglove.websocket.v1``) and sees
+``ws://127.0.0.1:PORT`` (subprotocol ``foxglove.sdk.v1``: foxglove-sdk's server accepts
+no other name; its frames are those of ``foxglove.websocket.v1``) and sees
 
 - every topic of the twin (``dea_twin.ros.topics.TOPICS``, as the node resolved them
   after remapping), relayed as received: CDR bytes with the ``ros2msg`` schema
@@ -17,6 +18,13 @@ watches, so the twin keeps skipping the outputs nobody reads); it needs no hook
 in the twin node. The server binds 127.0.0.1 only, like the DDS profile. A
 second client that subscribes gets the topic's last message at once (the
 markers are "latched" in ROS too).
+
+The server advertises client publishing (``clientPublish``, encodings ``cdr`` and
+``json``): a Foxglove client that advertises one of the twin's command topics
+(``~/voltage``, ``~/activation``, ``~/taxel_commands``, resolved as the node resolves
+them) publishes on it through a ROS publisher with the command QoS: CDR bytes as they
+are, JSON as the message's fields (``{"data": [4000, 0, 0]}``). Any other topic, or a
+message that does not decode, is refused with one warning line; nothing reaches ROS.
 """
 
 from __future__ import annotations
@@ -32,7 +40,12 @@ from ..model.errors import DeaTwinError
 from ..recording import message_definition
 from .topics import FRAME_ID, TOPICS
 
-SUBPROTOCOL = 'foxglove.websocket.v1'
+# The WebSocket subprotocol foxglove-sdk's server accepts (0.30: only this name; a
+# client offering only the older 'foxglove.websocket.v1' gets HTTP 400, with frames
+# that are otherwise the same).
+SUBPROTOCOL = 'foxglove.sdk.v1'
+# What a Foxglove client may publish on the twin's command topics.
+CLIENT_ENCODINGS = ('cdr', 'json')
 DEFAULT_PORT = 8765
 SCENE_TOPIC = '~/scene'
 
@@ -154,6 +167,10 @@ class FoxgloveBridge:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._server = self._context = self._node = self._executor = None
+        self.commands: dict[str, RelayedTopic] = {}      # the command topics clients may publish
+        self._client_channels: dict[tuple[int, int], tuple[RelayedTopic, str]] = {}
+        self._publishers: dict[str, Any] = {}            # ROS topic -> its publisher
+        self.published = 0                               # client messages sent on to ROS
 
     # -- lifecycle -------------------------------------------------------------
     def start(self) -> 'FoxgloveBridge':
@@ -179,15 +196,20 @@ class FoxgloveBridge:
                     schema=foxglove.Schema(name=t.type, encoding='ros2msg',
                                            data=t.schema.encode('utf-8')))
             self._scene = SceneUpdateChannel(self.scene_topic, context=self._fox)
+            from foxglove.websocket import Capability
             try:
                 self._server = foxglove.start_server(
                     name=f'dea_twin {self._twin_name}', host=self.host, port=self.port,
-                    context=self._fox, server_listener=_Listener(self))
+                    context=self._fox, server_listener=_Listener(self),
+                    capabilities=[Capability.ClientPublish],
+                    supported_encodings=list(CLIENT_ENCODINGS))
             except Exception as e:  # noqa: BLE001 - the SDK raises its own error types
                 raise FoxgloveError(f'cannot serve Foxglove on {self.host}:{self.port}: '
                                     f'{str(e)[:200]}') from None
             self.port = int(self._server.port)
             self.topics = resolved
+            self.commands = {t.name: t for t, spec in zip(resolved, TOPICS)
+                             if spec.direction == 'in'}
             self._node = rclpy.create_node('dea_twin_foxglove', context=self._context,
                                            use_global_arguments=False,
                                            start_parameter_services=False)
@@ -268,6 +290,44 @@ class FoxgloveBridge:
             if on:
                 self._replay.add(topic)
 
+    def client_advertise(self, client: int, channel: int, topic: str, encoding: str) -> None:
+        """A client advertised a channel: accepted when it is one of the twin's command
+        topics in an encoding the server takes; else one warning line."""
+        target = self.commands.get(topic)
+        if target is None or encoding not in CLIENT_ENCODINGS:
+            why = (f'not a command topic of the twin ({", ".join(sorted(self.commands))})'
+                   if target is None else
+                   f'encoding {encoding!r} is not one of {", ".join(CLIENT_ENCODINGS)}')
+            _warn(f'foxglove: client {client} may not publish on {topic[:100]!r}: {why}')
+            return
+        with self._lock:
+            if topic not in self._publishers:
+                from .recorder import message_class
+                self._publishers[topic] = self._node.create_publisher(
+                    message_class(target.type), topic, target.qos)
+            self._client_channels[(client, channel)] = (target, encoding)
+
+    def client_unadvertise(self, client: int, channel: int) -> None:
+        with self._lock:
+            self._client_channels.pop((client, channel), None)
+
+    def client_message(self, client: int, channel: int, data: bytes) -> None:
+        """A client's message on an accepted channel, sent on to the twin's topic."""
+        with self._lock:
+            found = self._client_channels.get((client, channel))
+            pub = None if found is None else self._publishers.get(found[0].name)
+        if found is None or pub is None:
+            return                  # refused at advertise (said so then)
+        target, encoding = found
+        try:
+            msg = bytes(data) if encoding == 'cdr' else json_message(pub.msg_type, data)
+        except ValueError as e:
+            _warn(f'foxglove: client {client} message on {target.name}: {e}')
+            return
+        pub.publish(msg)
+        with self._lock:
+            self.published += 1
+
     def wanted_ros_topics(self) -> set[str]:
         """The ROS topics some Foxglove client needs now (the scene needs the markers)."""
         with self._lock:
@@ -319,6 +379,70 @@ class _Listener:
 
     def on_unsubscribe(self, client, channel) -> None:
         self._bridge._watch(channel.topic, client.id, False)
+
+    def on_client_advertise(self, client, channel) -> None:
+        self._bridge.client_advertise(client.id, channel.id, channel.topic, channel.encoding)
+
+    def on_client_unadvertise(self, client, client_channel_id: int) -> None:
+        self._bridge.client_unadvertise(client.id, client_channel_id)
+
+    def on_message_data(self, client, client_channel_id: int, data: bytes) -> None:
+        self._bridge.client_message(client.id, client_channel_id, data)
+
+
+# The largest JSON command a client may send [bytes]: a voltage list of 10 000 taxels
+# is ~200 kB; beyond this the text is refused before it is parsed.
+MAX_JSON_BYTES = 1 << 20
+
+
+def json_message(msg_type: Any, data: bytes) -> Any:
+    """A ROS message of ``msg_type`` from a client's JSON object: each top-level key a
+    field of the type (the numbers and names of a Float64MultiArray or JointState;
+    ``layout`` and ``header`` are left at their defaults). ValueError naming the problem."""
+    import json
+    if len(data) > MAX_JSON_BYTES:
+        raise ValueError(f'JSON of {len(data)} bytes is over {MAX_JSON_BYTES}')
+    try:
+        obj = json.loads(bytes(data).decode('utf-8'))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f'not JSON ({str(e)[:80]})') from None
+    if not isinstance(obj, dict):
+        raise ValueError(f'expected a JSON object, got {type(obj).__name__}')
+    msg = msg_type()
+    fields = msg.get_fields_and_field_types()
+    for key, value in obj.items():
+        if key in ('layout', 'header'):
+            continue
+        if key not in fields:
+            raise ValueError(f"field {str(key)[:40]!r} is not one of {', '.join(fields)}")
+        if 'double' in fields[key] or 'float' in fields[key]:
+            value = _floats(value)     # a JSON 4000 is an int; a float64 field wants 4000.0
+        try:
+            setattr(msg, key, value)
+        except (TypeError, ValueError, AssertionError) as e:
+            raise ValueError(f'field {key!r}: {str(e)[:120]}') from None
+    return msg
+
+
+def _floats(value: Any) -> Any:
+    """JSON ints (not bools) as floats, in a list or alone; anything else as it is."""
+    is_int = lambda v: isinstance(v, int) and not isinstance(v, bool)  # noqa: E731
+    if isinstance(value, list):
+        return [float(v) if is_int(v) else v for v in value]
+    return float(value) if is_int(value) else value
+
+
+# One warning line per WARN_PERIOD [s] at most: a client that streams bad commands at
+# 1 kHz must not flood the node's stderr.
+WARN_PERIOD = 1.0
+_warned = [0.0]
+
+
+def _warn(text: str) -> None:
+    now = time.monotonic()
+    if now - _warned[0] >= WARN_PERIOD:
+        _warned[0] = now
+        print(text, file=sys.stderr, flush=True)
 
 
 def layout_json(twin: str = '/dea_twin') -> str:

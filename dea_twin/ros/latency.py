@@ -11,6 +11,10 @@ differs from the previous state (consecutive commands differ); it publishes a
 number on ``/dea_twin_latency/ping`` and times the ``/dea_twin_latency/pong``
 carrying it back. Both paths use the same QoS (the twin's command and state
 profiles). Prints p50 / p99 / max in ms.
+
+``--all-outputs`` also subscribes to every output topic of the twin (as a recorder,
+Foxglove and RViz together would: the view topics and /diagnostics too), so the two
+set-ups of issue 19 can be compared: only the strokes subscribed, and every output.
 """
 
 from __future__ import annotations
@@ -29,6 +33,9 @@ import numpy as np
 PING, PONG = '/dea_twin_latency/ping', '/dea_twin_latency/pong'
 SCENE = Path(__file__).resolve().parents[2] / 'config' / 'three_taxel.yaml'
 COMMANDS = ([0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.5, 0.5, 0.5])
+# [s] for the twin and the echo node to appear: a fresh numba cache (any edit of
+# dea_twin/model/) compiles the twin's kernels for 1-2 minutes on the 2-core machine.
+STARTUP_LIMIT = 180.0
 
 
 @dataclass
@@ -70,8 +77,11 @@ def echo_main() -> int:
     return 0
 
 
-def measure(rounds: int = 300, timeout: float = 1.0, warmup: int = 10) -> tuple[Stats, Stats]:
-    """Ping-pong against the twin and the echo node (both already running, this env)."""
+def measure(rounds: int = 300, timeout: float = 1.0, warmup: int = 10,
+            all_outputs: bool = False) -> tuple[Stats, Stats]:
+    """Ping-pong against the twin and the echo node (both already running, this env);
+    with ``all_outputs`` every output topic of the twin is subscribed too (raw bytes,
+    each topic's own QoS), not only ~/strokes."""
     import rclpy
     from std_msgs.msg import Float64MultiArray
 
@@ -92,6 +102,13 @@ def measure(rounds: int = 300, timeout: float = 1.0, warmup: int = 10) -> tuple[
     ping_pub = node.create_publisher(Float64MultiArray, PING, COMMAND_QOS)
     node.create_subscription(Float64MultiArray, '/dea_twin/strokes', on('strokes'), STATE_QOS)
     node.create_subscription(Float64MultiArray, PONG, on('pong'), STATE_QOS)
+    if all_outputs:
+        from .recorder import message_class
+        from .topics import TOPICS
+        for t in TOPICS:
+            if t.direction == 'out' and t.name != '~/strokes':
+                node.create_subscription(message_class(t.type), t.resolve(), lambda _: None,
+                                         t.qos, raw=True)
 
     def spin_until(pred, limit: float) -> bool:
         end = time.perf_counter() + limit
@@ -103,10 +120,10 @@ def measure(rounds: int = 300, timeout: float = 1.0, warmup: int = 10) -> tuple[
 
     ok = spin_until(lambda: (cmd_pub.get_subscription_count() > 0
                              and ping_pub.get_subscription_count() > 0
-                             and last['strokes'] is not None), 20.0)
+                             and last['strokes'] is not None), STARTUP_LIMIT)
     if not ok:
         node.destroy_node()
-        raise RuntimeError('the twin or the echo node did not appear within 20 s')
+        raise RuntimeError(f'the twin or the echo node did not appear within {STARTUP_LIMIT:g} s')
     spin_until(lambda: False, 0.5)
     twin, echo = [], []
     lost = {'twin': 0, 'echo': 0}
@@ -138,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--domain', type=int, default=None,
                     help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 60 + pid % 40)')
     ap.add_argument('--json', action='store_true')
+    ap.add_argument('--all-outputs', action='store_true',
+                    help='also subscribe to every other output topic of the twin')
     ap.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.echo:
@@ -156,13 +175,14 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     rclpy.init()
     try:
-        twin, echo = measure(args.rounds)
+        twin, echo = measure(args.rounds, all_outputs=args.all_outputs)
     finally:
         rclpy.try_shutdown()
         for p in procs:
             stop_process(p)
     if args.json:
-        print(json.dumps({'domain': domain, 'results': [asdict(twin), asdict(echo)]}, indent=2))
+        print(json.dumps({'domain': domain, 'all_outputs': args.all_outputs,
+                          'results': [asdict(twin), asdict(echo)]}, indent=2))
     else:
         print(f'{"node":<10} {"rounds":>6} {"lost":>5} {"p50 [ms]":>9} {"p99 [ms]":>9} '
               f'{"mean [ms]":>9} {"max [ms]":>9}')

@@ -13,11 +13,12 @@ small time_step (docs/BENCHMARKS.md), so one step per callback cannot keep real 
 there. As Gazebo runs several physics steps per update, a callback integrates a batch
 of steps (:class:`Pace`): the steps the ROS clock (times ``real_time_factor``) says
 are due, or with ``real_time_factor`` 0 (as fast as it can) a batch sized so the
-callback takes about CALLBACK_BUDGET. The command is held throughout a batch, so the
-batch is one ``Twin.advance`` over its steps: a chain of advance calls takes the
+callback takes about CALLBACK_BUDGET (the steps and their publication: the node
+publishes every step, issue 19). The command is held throughout a batch; the node calls
+``Twin.advance(time_step)`` once per step: a chain of advance calls takes the
 integrator steps one call over the same time takes (the integrator's steps are its
-own), so a batch gives the trajectory stepping one by one gives, at a fraction of the
-calls. A command that arrives during a callback acts from the first step of the next
+own), so a batch gives the trajectory one call would, and every state of the grid to
+publish. A command that arrives during a callback acts from the first step of the next
 one: at most one callback period after it arrived (the timer's period,
 ``max(time_step / real_time_factor, STEP_PERIOD_FLOOR)``, with a factor asked; a
 callback's length, about CALLBACK_BUDGET, with factor 0).

@@ -22,11 +22,20 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                          durability=DurabilityPolicy.VOLATILE)
 
 # State outputs: RELIABLE (matches both reliable and best-effort subscribers),
-# VOLATILE (the publish_rate heartbeat re-sends the current state anyway),
-# KEEP_LAST 10 so a slow subscriber gets the newest states, not a backlog.
+# VOLATILE (a new state comes with every step, or a static twin's heartbeat re-sends
+# it), KEEP_LAST 10 so a slow subscriber gets the newest states, not a backlog (the view
+# outputs; the control outputs keep more, CONTROL_QOS).
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+
+# The control outputs of a twin in time (every simulated step, in order): as STATE_QOS
+# but KEEP_LAST 100, the longest burst the node publishes at once (timing.MAX_DEBT of
+# 0.1 s of debt caught up at time_step 1 ms), so a reliable writer never overwrites a
+# step a matched reader has not acknowledged yet. A subscriber picks its own depth.
+CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
 
 # Markers: TRANSIENT_LOCAL depth 1 ("latched"), so RViz or Foxglove opened later
 # draws the array at once. Still matches VOLATILE subscribers.
@@ -47,6 +56,9 @@ class Topic:
     qos: QoSProfile
     direction: str      # 'in' (the node subscribes) or 'out' (the node publishes)
     description: str
+    # An output's role: 'control' (a twin in time publishes every simulated step),
+    # 'view' (at the scene's view_rate) or 'health' (/diagnostics, 1 Hz and on news).
+    role: str = 'control'
 
     def resolve(self, node: str = '/dea_twin') -> str:
         """The absolute name for a node's fully qualified name, e.g. '/ns/dea_twin'."""
@@ -65,18 +77,25 @@ TOPICS: tuple[Topic, ...] = (
           "'voltage', the default) or position = activation [0, 1] ('activation'); the other "
           'fields are ignored'),
     Topic('~/spacer_poses', 'geometry_msgs/msg/PoseArray', STATE_QOS, 'out',
-          'spacer poses in frame dea_array (x along the array, z up; theta about -y)'),
-    Topic('~/strokes', 'std_msgs/msg/Float64MultiArray', STATE_QOS, 'out',
-          'N strokes G_iy - G_iy(reference) [m]'),
-    Topic('~/joint_states', 'sensor_msgs/msg/JointState', STATE_QOS, 'out',
+          'spacer poses in frame dea_array (x along the array, z up; theta about -y)',
+          role='view'),
+    Topic('~/strokes', 'std_msgs/msg/Float64MultiArray', CONTROL_QOS, 'out',
+          'N strokes G_iy - G_iy(reference) [m] (unstamped; ~/strokes_stamped carries the time)'),
+    Topic('~/strokes_stamped', 'sensor_msgs/msg/JointState', CONTROL_QOS, 'out',
+          'the strokes stamped with their (simulated) time: names taxel_i, position = stroke '
+          '[m], velocity and effort empty'),
+    Topic('~/joint_states', 'sensor_msgs/msg/JointState', CONTROL_QOS, 'out',
           'taxel_i (prismatic, axis z): position = stroke [m], velocity = stroke rate [m/s], '
           'effort = DE voltage [V]'),
-    Topic('~/capacitance', 'std_msgs/msg/Float64MultiArray', STATE_QOS, 'out',
-          'N self-sensing capacitances [F]'),
+    Topic('~/capacitance', 'std_msgs/msg/Float64MultiArray', CONTROL_QOS, 'out',
+          'N self-sensing capacitances [F] (unstamped; ~/capacitance_stamped carries the time)'),
+    Topic('~/capacitance_stamped', 'sensor_msgs/msg/JointState', CONTROL_QOS, 'out',
+          'the capacitances stamped with their (simulated) time: names taxel_i, position = '
+          'capacitance [F], velocity and effort empty'),
     Topic('~/markers', 'visualization_msgs/msg/MarkerArray', MARKER_QOS, 'out',
-          'membrane cross-section, spacers and bias springs for RViz / Foxglove'),
+          'membrane cross-section, spacers and bias springs for RViz / Foxglove', role='view'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS, 'out',
-          'solver and command health'),
+          'solver and command health', role='health'),
 )
 TOPIC_BY_NAME = {t.name: t for t in TOPICS}
 FRAME_ID = 'dea_array'

@@ -12,9 +12,13 @@ gives each taxel as a prismatic joint: position = stroke [m], velocity = stroke 
 (``topic_based_ros2_control``, URDF from ``dea-twin urdf``) drives it. ``~/reset``
 (std_srvs/Trigger) returns to the reference state (c). With ``dynamics`` not
 'static' the node is a twin in time (:mod:`dea_twin.ros.timing`): a timer advances it
-in batches of ``time_step`` steps (one ``Twin.advance`` per callback), commands are
-held from the next batch's first step, and states are stamped with the simulated time;
-the heartbeat publishes the newest. In a static twin the callback solves
+in batches of ``time_step`` steps (one ``Twin.advance`` per step), commands are held
+from the next batch's first step, and every step is published as it is made on the
+control outputs (``~/joint_states``, ``~/strokes``, ``~/capacitance`` and their stamped
+forms), stamped with its simulated time; with ``lockstep`` there is no timer and each
+command message is one step. The view outputs (``~/spacer_poses``, ``~/markers``) go
+at ``view_rate``, ``/diagnostics`` at 1 Hz and at once on news. In a static twin the
+callback solves
 in the executor's thread, newest wins: it first takes every command that queued up
 on the same topic while the last one was solved (each is validated and counted),
 solves only the newest valid one and publishes. So received = solved + coalesced +
@@ -49,6 +53,7 @@ from std_srvs.srv import Trigger
 from ..model.errors import CommandError, DeaTwinError, SceneError
 from ..model.status import APPROXIMATE
 from ..model.scene import KEY_BY_NAME, KEYS, NODE_NAME, Scene
+from ..model import warmup
 from ..model.twin import State, Twin
 from . import convert
 from .params import descriptor, node_arguments, to_scene_value
@@ -63,6 +68,10 @@ from .topics import CLOCK_QOS, CLOCK_TOPIC, RESET_SERVICE, TOPIC_BY_NAME
 PUBLISH_RATE_RANGE = getattr(KEY_BY_NAME['publish_rate'], 'bounds', None) or (1e-2, 1e3)
 # At most this many violations are named in a diagnostics message (all are in 'violations').
 NAMED_VIOLATIONS = 3
+# /diagnostics period [s] (and at once on news): the diagnostic_aggregator's 1 Hz. At
+# publish_rate it went out ~450 times a second at 1 kHz (issue 19), each costing more
+# than a step.
+DIAGNOSTICS_PERIOD = 1.0
 
 
 def heartbeat_period(rate: float) -> float:
@@ -115,24 +124,15 @@ class TwinNode(Node):
 
         scene = self._declare_scene()
         period = heartbeat_period(scene.publish_rate)
-        step_period(scene.time_step, scene.real_time_factor)     # SceneError before any work
-        if scene.publish_clock and self.get_parameter('use_sim_time').value:
-            raise SceneError('publish_clock and use_sim_time exclude each other: the twin '
-                             'would wait for the clock it publishes')
+        from .params import check_node_scene        # SceneError before any work
+        check_node_scene(scene, bool(self.get_parameter('use_sim_time').value))
         self._twin = Twin(scene)
-        # One warm solve before any subscription: it compiles (or loads from the
-        # cache) the fast path's kernels, so the first command is not the one to
-        # pay for it. Twin.solve leaves the twin as it is.
-        self._twin.solve(self._twin.state.activation, self._twin.state.q)
-        if scene.dynamics != 'static':
-            # Likewise the time stepper's kernels (a fresh clone compiles them once, for
-            # seconds), on a throwaway twin, so no timer tick waits for them: a first
-            # step, a held one, one that ends inside the integrator's last step (the
-            # interpolation) and a voltage command (the charges' path).
-            warm, zero = Twin(scene), np.zeros(scene.n)
-            for dt, kind in ((1.0, 'activation'), (1.0, 'activation'), (1e-3, 'activation'),
-                             (1.0, 'voltage')):
-                warm.advance(dt * scene.time_step, **{kind: zero})
+        # Every compiled path a parameter can switch to (fidelity and dynamics levels,
+        # commands by activation and by voltage, the stepper's dense output), loaded
+        # before any subscription: no command or live change waits for a compile
+        # (dea_twin/model/warmup.py; ~2 s from the cache, minutes without one).
+        warmed = warmup.warm()
+        self.get_logger().debug(f'compiled paths ready in {warmed.total:.1f} s')
         # What exists now (the compiled kernels' objects: ~0.8 million after a fresh
         # compile) stays out of the garbage collector's full passes: one over them paused
         # the node for 0.2-0.35 s (measured; 0.03 s with numba's cache warm), long enough
@@ -145,19 +145,21 @@ class TwinNode(Node):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray
         from visualization_msgs.msg import MarkerArray
-        self._pub_poses = pub('~/spacer_poses', PoseArray)
-        self._pub_strokes = pub('~/strokes', Float64MultiArray)
-        self._pub_joints = pub('~/joint_states', JointState)
-        self._pub_capacitance = pub('~/capacitance', Float64MultiArray)
-        self._pub_markers = pub('~/markers', MarkerArray)
         self._pub_diag = pub('/diagnostics', DiagnosticArray)
-        self._outputs = (    # (publisher, needs a stamp, build(state, stamp) -> message)
-            (self._pub_poses, True, convert.pose_array),
-            (self._pub_strokes, False, lambda st, _: convert.array_msg(st.stroke)),
-            (self._pub_joints, True, convert.joint_states),
-            (self._pub_capacitance, False, lambda st, _: convert.array_msg(st.capacitance)),
-            (self._pub_markers, True, convert.markers),
+        # (publisher, build(state, stamp) -> message). The control outputs go out with
+        # every state (a twin in time: every step); the view outputs at view_rate.
+        self._control = (
+            (pub('~/strokes', Float64MultiArray), lambda st, _: convert.array_msg(st.stroke)),
+            (pub('~/strokes_stamped', JointState),
+             lambda st, stamp: convert.stamped_values(st.stroke, stamp)),
+            (pub('~/joint_states', JointState), convert.joint_states),
+            (pub('~/capacitance', Float64MultiArray),
+             lambda st, _: convert.array_msg(st.capacitance)),
+            (pub('~/capacitance_stamped', JointState),
+             lambda st, stamp: convert.stamped_values(st.capacitance, stamp)),
         )
+        self._view = ((pub('~/spacer_poses', PoseArray), convert.pose_array),
+                      (pub('~/markers', MarkerArray), convert.markers))
 
         qos = TOPIC_BY_NAME['~/activation'].qos
         self._command_subs = {
@@ -182,8 +184,11 @@ class TwinNode(Node):
         self._reset_service = self.create_service(Trigger, RESET_SERVICE, self._on_reset)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._heartbeat = self.create_timer(period, self._on_heartbeat)
+        self._shown = self._twin.state      # what the heartbeat and the view timer show
+        self._viewed: tuple[State | None, float] = (None, 0.0)  # (state, monotonic [s]) last viewed
+        self._view_timer = self.create_timer(1.0 / scene.view_rate, self._on_view)
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics)
         self._configure_stepping()
-        self._shown = self._twin.state      # what the heartbeat repeats
         self._last_solve = self._shown
         self._kind = self._assess(self._shown, 'reference state solved')
         self._publish_state(self._shown)
@@ -206,16 +211,21 @@ class TwinNode(Node):
         return Scene.from_params(values)
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        from .params import check_node_scene
         changes = {p.name: to_scene_value(p.value) for p in params if p.name in KEY_BY_NAME}
-        if not changes:
+        sim_time = [bool(p.value) for p in params if p.name == 'use_sim_time']
+        if not changes and not sim_time:
             return SetParametersResult(successful=True)
         with self._lock:
             try:
                 old_rate = self._twin.scene.publish_rate
-                # Checked before anything changes: the timers must be makeable.
+                # Checked before anything changes, by the start-up's own checks.
                 new_scene = self._twin.scene.replace(**changes)
                 period = heartbeat_period(new_scene.publish_rate)
-                step_period(new_scene.time_step, new_scene.real_time_factor)
+                check_node_scene(new_scene, sim_time[-1] if sim_time
+                                 else bool(self.get_parameter('use_sim_time').value))
+                if not changes:
+                    return SetParametersResult(successful=True)
                 state = self._twin.reconfigure(**changes)   # at rest, at the same time
                 rate = self._twin.scene.publish_rate
             except DeaTwinError as e:
@@ -239,6 +249,11 @@ class TwinNode(Node):
     def _dynamic(self) -> bool:
         return self._twin.scene.dynamics != 'static'
 
+    @property
+    def _lockstep(self) -> bool:
+        """A twin in time driven by its commands: one time_step per command message."""
+        return self._dynamic and bool(self._twin.scene.lockstep)
+
     def _configure_stepping(self) -> None:
         """(Re)make the step timer for the scene: every time_step / real_time_factor in ROS
         time, at most every STEP_PERIOD_FLOOR (timing.step_period), each call a batch."""
@@ -248,6 +263,7 @@ class TwinNode(Node):
             self._stepper = None
         self._meter.clear()
         if not self._dynamic:
+            self._heartbeat.reset()     # (a twin in time cancels it: _on_heartbeat)
             return
         scene = self._twin.scene
         if self._hold.command is None:
@@ -260,6 +276,8 @@ class TwinNode(Node):
                               else self.get_clock().now().nanoseconds
                               - int(round(self._twin.state.t * 1e9)))
         self._pace.start(self.get_clock().now().nanoseconds, self._twin.state.t)
+        if self._lockstep:
+            return      # the commands step the twin (_serve), no timer
         self._stepper = self.create_timer(step_period(scene.time_step, scene.real_time_factor),
                                           self._on_step)
 
@@ -268,18 +286,26 @@ class TwinNode(Node):
         the steps due, at most what a callback's budget allows) with the held command
         (zero-order hold: a command taken since the last batch acts from its first step)."""
         with self._lock:
-            twin, hold = self._twin, self._hold
+            twin = self._twin
             scene = twin.scene
-            t_before = twin.state.t
-            steps = self._pace.steps(self.get_clock().now().nanoseconds, t_before,
+            steps = self._pace.steps(self.get_clock().now().nanoseconds, twin.state.t,
                                      scene.time_step, scene.real_time_factor)
-            if steps == 0:
-                return
+            if steps > 0:
+                self._advance(steps)
+
+    def _advance(self, steps: int) -> None:
+        """Advance ``steps`` time_steps with the held command, every step published once
+        the batch is integrated (:meth:`_integrate`), then set the health from the last."""
+        with self._lock:
+            twin, hold = self._twin, self._hold
+            t_before = twin.state.t
             if hold.pending:
                 self._counters.solved += 1
                 hold.pending, hold.since, hold.failed = False, t_before, False
             state = self._integrate(steps)
             self._meter.add(self.get_clock().now().nanoseconds, twin.state.t)
+            if twin.state.t > t_before:
+                self._shown = twin.state      # the last good step (published already)
             kind = 'failed'
             if state is not None:
                 before = (self._level, self._summary)
@@ -296,11 +322,9 @@ class TwinNode(Node):
                 if state is not None:       # its flags in the diagnostics, never shown
                     self._last_solve = state
             else:
-                self._shown = self._last_solve = state
+                self._last_solve = state
             news = (self._level, kind) != self._told or first_failure
             self._kind = kind
-            if self._pub_clock is not None:
-                self._pub_clock.publish(self._clock_msg(clock=self._stamp(twin.state.t)))
             if news:
                 self._publish_diagnostics(self._last_solve)
 
@@ -314,22 +338,51 @@ class TwinNode(Node):
         return {'activation': cmd.activation}
 
     def _integrate(self, steps: int) -> State | None:
-        """One Twin.advance over ``steps`` time_steps, timed to size the next batch: the
-        state, or None (the health set to ERROR) when the step raised."""
-        twin = self._twin
+        """``steps`` calls of Twin.advance(time_step), then every good step published
+        (:meth:`_publish_steps`), the whole timed to size the next batch: the last state
+        (a failed one ends the batch: ok False; the good steps before it are published),
+        or None (the health set to ERROR) when a step raised.
+
+        One call per step, not one over the batch: a chain of advance calls takes the
+        integrator steps one call over the same time takes (the step's state is
+        interpolated in the integrator's step), so the trajectory is the same, and every
+        state of the time_step grid exists to be published."""
+        twin, held = self._twin, self._held()
+        dt = twin.scene.time_step
         start = time.perf_counter()
+        made: list[State] = []
+        state = None
         try:
-            state = twin.advance(steps * twin.scene.time_step, **self._held())
-        except DeaTwinError as e:     # e.g. an instantaneous pull-in, a massless inertial scene
+            for _ in range(steps):
+                state = twin.advance(dt, **held)
+                if not state.ok:
+                    self._pace.restart()
+                    return state
+                made.append(state)
+        except DeaTwinError as e:     # e.g. an instantaneous pull-in, a massless scene
             self._pace.restart()      # one step at a time up to the failing one
             why = f'step failed: {e}; the previous state stands'
             self._set_health('ERROR', why, error=why)
             self.get_logger().error(why, throttle_duration_sec=1.0)
             return None
+        finally:
+            self._publish_steps(made)
         self._pace.spent(steps, time.perf_counter() - start)
-        if not state.ok:
-            self._pace.restart()
         return state
+
+    def _publish_steps(self, states: list[State]) -> None:
+        """The steps of a batch, in order: /clock once (when the twin is the clock
+        source) at the last step's time, then each step's control outputs stamped with
+        its own time, so no state is ever published stamped past the clock. One /clock
+        per batch, not per step: each publication costs about what a step does (~0.05
+        ms, with multi-ms stalls on the loaded 2-core machine; measured), and a clock
+        subscriber needs only the newest."""
+        if not states:
+            return
+        if self._pub_clock is not None:
+            self._pub_clock.publish(self._clock_msg(clock=self._stamp(states[-1].t)))
+        for state in states:
+            self._publish_control(state, self._stamp(state.t))
 
     def _stamp(self, t: float):
         """The ROS time of simulated time t [s] (a builtin_interfaces/Time)."""
@@ -384,6 +437,9 @@ class TwinNode(Node):
     def _serve(self, topic: str, msg: Any) -> None:
         """Validate ``msg`` and every newer command queued on ``topic``; solve the newest."""
         with self._lock:
+            if self._lockstep:
+                self._serve_lockstep(topic, msg)
+                return
             cmd = self._accept(topic, msg)
             for newer in _queued(self._command_subs[topic]):
                 c = self._accept(topic, newer)
@@ -398,6 +454,16 @@ class TwinNode(Node):
                     self._solve(cmd)
             elif (self._level, self._kind) != self._told:   # only refusals, and they are news
                 self._publish_diagnostics(getattr(self, '_last_solve', self._shown))
+
+    def _serve_lockstep(self, topic: str, msg: Any) -> None:
+        """Lockstep: one time_step per command message, in the order they arrive, none
+        coalesced. A valid command is held from this step on (it acts on it); a refused
+        one is counted and WARNed and the step holds the last good command, so a
+        controller that waits for each step's state is never left waiting."""
+        cmd = self._accept(topic, msg)
+        if cmd is not None:
+            self._take(cmd)
+        self._advance(1)
 
     def _parse(self, topic: str, msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
         """(activation (N,), voltage (N,) or None) of a command message; CommandError if bad."""
@@ -513,29 +579,62 @@ class TwinNode(Node):
             self._last_error = error
 
     def _on_heartbeat(self) -> None:
+        """A static twin re-sends its control outputs at publish_rate; a twin in time
+        publishes each step once, as it makes it (a re-sent state would repeat a stamp)."""
         with self._lock:
-            if self._dynamic and self._kind == 'verified' and self._shown is not None:
-                # The validity rules of the state about to be published (_on_step leaves
-                # them to here): a non-physical state goes out flagged, never plain.
-                if not physical(self._shown)[0]:
-                    self._kind = self._assess(self._shown, self._summary)
-            self._publish_state(self._shown)
+            if self._dynamic:
+                # Idle in a twin in time: off until the twin is static again
+                # (_configure_stepping), so it costs no executor turns (each turn of
+                # rclpy's executor costs about what a step does).
+                self._heartbeat.cancel()
+                return
+            self._publish_control(self._shown, self._state_stamp(self._shown))
+
+    def _on_view(self) -> None:
+        """The view outputs at view_rate: the newest state when it changed, else at most
+        once per heartbeat period (a viewer that joins later gets it; the markers are
+        latched anyway). Off the command-to-state path: at 1 kHz the markers alone cost
+        more to build and serialise than a solve. A twin in time checks the validity
+        rules here, on the state about to be viewed (_advance leaves them out: a step
+        costs less than the check), so a non-physical state is flagged, never plain."""
+        with self._lock:
+            state = self._shown
+            if self._dynamic and self._kind == 'verified' and not physical(state)[0]:
+                self._kind = self._assess(state, self._summary)
+            now = time.monotonic()
+            last, when = self._viewed
+            if state is last and now - when < 1.0 / self._twin.scene.publish_rate:
+                return
+            self._viewed = (state, now)
+            stamp = None
+            for pub, build in self._view:
+                if pub.get_subscription_count():
+                    stamp = stamp or self._state_stamp(state)
+                    pub.publish(build(state, stamp))
+
+    def _on_diagnostics(self) -> None:
+        """/diagnostics every DIAGNOSTICS_PERIOD (and at once on news, elsewhere)."""
+        self._publish_diagnostics(self._last_solve)
+
+    def _state_stamp(self, state: State):
+        """A state's stamp: its simulated time for a twin in time, else now."""
+        if self._dynamic and self._epoch_ns is not None:
+            return self._stamp(state.t)
+        return self.get_clock().now().to_msg()
+
+    def _publish_control(self, state: State, stamp) -> None:
+        """The control outputs of one state. A topic nobody subscribes to is skipped:
+        building and serialising its message is most of the node's time per state (the
+        State computes capacitance only when asked)."""
+        for pub, build in self._control:
+            if pub.get_subscription_count():
+                pub.publish(build(state, stamp))
 
     def _publish_state(self, state: State, diagnostics: bool = True) -> None:
         """Publish a state (verified, or an approximation flagged in the diagnostics) on
-        every output topic, then (unless ``diagnostics`` is False) the diagnostics."""
-        # A topic nobody subscribes to is skipped: building and serialising its
-        # message (the markers above all) is most of the node's time per state, and
-        # the State computes points and capacitance only when asked. A subscriber
-        # that joins later has the state at the next heartbeat.
-        stamp = None
-        for pub, stamped, build in self._outputs:
-            if pub.get_subscription_count():
-                if stamped and stamp is None:
-                    # A twin in time stamps its states with their simulated time.
-                    stamp = (self._stamp(state.t) if self._dynamic and self._epoch_ns is not None
-                             else self.get_clock().now().to_msg())
-                pub.publish(build(state, stamp))
+        the control outputs at once (the view outputs follow at the next view tick),
+        then (unless ``diagnostics`` is False) the diagnostics."""
+        self._publish_control(state, self._state_stamp(state))
         if diagnostics:
             self._publish_diagnostics(getattr(self, '_last_solve', state))
 
@@ -567,12 +666,20 @@ class TwinNode(Node):
                     'real_time_factor': '' if achieved is None else f'{achieved:.4g}',
                 })
                 wanted = scene.real_time_factor
-                if achieved is not None and wanted > 0 and achieved < BEHIND * wanted:
-                    # Never behind silently.
-                    summary = (f'behind: achieved real-time factor {achieved:.3g} of '
-                               f'{wanted:g} asked (time_step {scene.time_step:g} s); {summary}')
+                if (achieved is not None and wanted > 0 and achieved < BEHIND * wanted
+                        and not scene.lockstep):
+                    # Never behind silently: simulated time runs slower (every step is
+                    # still published), and the log says so too.
+                    behind = (f'behind: achieved real-time factor {achieved:.3g} of '
+                              f'{wanted:g} asked (time_step {scene.time_step:g} s)')
+                    summary = f'{behind}; {summary}'
                     level = 'WARN' if level == 'OK' else level
-            self._told = (level, self._kind)
+                    self.get_logger().warning(f'{behind}: simulated time runs slower, no '
+                                              'step is skipped', throttle_duration_sec=5.0)
+            # The health told, not the level shown: 'behind' raises the level shown to
+            # WARN without being news, else every batch after it would be news (a
+            # DiagnosticArray per step at 1 kHz, which made the node fall further behind).
+            self._told = (self._level, self._kind)
         stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(convert.diagnostics(f'{self._fqn}: twin', level, summary,
                                                    values, stamp, hardware_id=self._fqn))

@@ -194,3 +194,68 @@ def test_shipped_layout_is_the_generated_one():
                    '"/diagnostics"'):
         assert needle in text, needle
     assert '"/left/dea_twin/scene"' in layout_json('/left/dea_twin')
+
+
+def test_foxglove_client_publishes_commands(procs, probe):
+    """clientPublish advertised; a client's JSON and CDR commands on ~/voltage reach the twin
+    (its strokes are Twin.update's); a topic that is not a command topic is refused."""
+    from std_msgs.msg import Float64MultiArray as F64
+    from dea_twin.ros.topics import STATE_QOS
+    proc = procs.start('twin', ['-m', 'dea_twin.cli', 'run', str(SCENE), '--foxglove', '0',
+                                '--ros-args', '-r', f'__ns:={NS}'])
+    seen = probe.sub(F64, f'{TWIN}/voltage', COMMAND_QOS)
+    strokes = probe.sub(F64, f'{TWIN}/strokes', STATE_QOS)
+    probe.wait_for(lambda: strokes, timeout=120, what='the twin')
+    twin = dea_twin.Twin(dea_twin.load_scene(SCENE))
+    with ws_client.connect(f'ws://127.0.0.1:{_port(procs, proc)}', subprotocols=SUBPROTOCOLS,
+                           open_timeout=10) as ws:
+        client = Client(ws)
+        client.read_advertised(set())
+        assert 'clientPublish' in client.info['capabilities']
+        assert {'cdr', 'json'} <= set(client.info['supportedEncodings'])
+        ws.send(json.dumps({'op': 'advertise', 'channels': [
+            {'id': 7, 'topic': f'{TWIN}/voltage', 'encoding': 'json',
+             'schemaName': 'std_msgs/msg/Float64MultiArray'},
+            {'id': 8, 'topic': f'{TWIN}/voltage', 'encoding': 'cdr',
+             'schemaName': 'std_msgs/msg/Float64MultiArray'},
+            {'id': 9, 'topic': '/elsewhere', 'encoding': 'json',
+             'schemaName': 'std_msgs/msg/Float64MultiArray'}]}))
+        time.sleep(0.5)
+        frame = lambda channel, payload: struct.pack('<BI', 0x01, channel) + payload  # noqa: E731
+        for volts, channel, payload in (
+                ([3000, 0, 1500], 7, json.dumps({'data': [3000, 0, 1500]}).encode()),
+                ([0.0, 2500.0, 0.0], 8, bytes(TS.serialize_cdr(
+                    TS.types['std_msgs/msg/Float64MultiArray'](
+                        layout=TS.types['std_msgs/msg/MultiArrayLayout'](dim=[], data_offset=0),
+                        data=np.array([0.0, 2500.0, 0.0])), 'std_msgs/msg/Float64MultiArray')))):
+            expected = twin.update(voltage=[float(v) for v in volts]).stroke
+            reached = lambda: (seen and list(seen[-1].data) == [float(v) for v in volts]  # noqa: E731
+                               and np.allclose(strokes[-1].data, expected, rtol=1e-6,
+                                               atol=ATOL_M))
+            end = time.monotonic() + 20
+            while not reached() and time.monotonic() < end:
+                # again each round (idempotent): the first may go out before the twin's
+                # reader has matched the bridge's new writer
+                ws.send(frame(9, payload))           # refused: never reaches ROS
+                ws.send(frame(channel, payload))
+                probe.spin_for(0.5)
+            assert reached(), f'the command {volts} from Foxglove'
+        # the refused channel made no ROS publisher
+        assert probe.node.get_publishers_info_by_topic('/elsewhere') == []
+    assert 'may not publish' in procs.log(proc)
+    assert procs.stop(proc) == 0, procs.log(proc)
+
+
+def test_foxglove_websocket_v1_alone_is_refused_by_the_sdk(procs):
+    """What docs/ROS.md says of the subprotocols: foxglove-sdk 0.30 takes foxglove.sdk.v1
+    only; a client offering just foxglove.websocket.v1 (Foxglove Studio 1.x) is refused."""
+    proc = procs.start('twin', ['-m', 'dea_twin.cli', 'run', str(SCENE), '--foxglove', '0'])
+    port = _port(procs, proc, timeout=120)
+    with pytest.raises(Exception) as refused:
+        with ws_client.connect(f'ws://127.0.0.1:{port}', subprotocols=['foxglove.websocket.v1'],
+                               open_timeout=10):
+            pass
+    assert '400' in str(refused.value) or 'subprotocol' in str(refused.value).lower(), refused.value
+    with ws_client.connect(f'ws://127.0.0.1:{port}', subprotocols=['foxglove.sdk.v1'],
+                           open_timeout=10) as ws:
+        assert ws.subprotocol == 'foxglove.sdk.v1'

@@ -1,7 +1,7 @@
-"""The node in time (issue 9 items 5 and 6): a step command to the running twin rings as
-Twin.simulate says, one step per timer callback and in batches of steps (as fast as it
-can, or due by the clock); states stamped with simulated time, monotone, /clock,
-never behind silently."""
+"""The node in time (issue 9 items 5 and 6, issue 19): a step command to the running twin
+rings as Twin.simulate says, one step per timer callback and in batches of steps (as
+fast as it can, or due by the clock); states stamped with simulated time, monotone,
+/clock, never behind silently."""
 
 from __future__ import annotations
 
@@ -26,15 +26,14 @@ DYNAMIC = ROOT / 'config' / 'three_taxel_dynamic.yaml'
 COMMAND = [4000.0, 0.0, 2500.0]
 WATCH = 0.2                      # [s] of simulated time after the command
 # (time_step [s], real_time_factor, publish_rate [Hz], watch [s] of simulated time).
-# Half real time at 1 ms: one step per callback (the timer's period is 2 ms), and a
-# stall of this shared machine then leaves heartbeats in the window. At 0.1 ms as fast
-# as it can: batches sized by their cost, faster than real time (one step per callback
-# is slower than real time there), so the ringing passes in a few ms of wall time: the
-# fastest heartbeat, and 0.5 s of it (a batch spans at most timing.MAX_BATCH_SPAN, so
-# there are at least 25 batches, a state each when a heartbeat falls between two). At
-# 0.1 ms at half real time: batches of the steps due by the clock.
-PACES = [(1e-3, 0.5, 250.0, WATCH), (1e-4, 0.0, 1000.0, 2.5 * WATCH),
-         (1e-4, 0.5, 250.0, WATCH)]
+# Every step is published as it is made (issue 19), so a step costs its publication
+# too (~0.5 ms with the joint states subscribed on this 2-core machine, measured).
+# Half real time at 1 ms: one step per callback (the timer's period is 2 ms). As fast as
+# it can at 1 ms: batches sized by their cost. At 0.1 ms at 1/20 of real time: 500
+# steps a second of wall time, in batches of the steps due by the clock (the timer's
+# period is the 1 ms floor, two steps due per callback).
+PACES = [(1e-3, 0.5, 250.0, WATCH), (1e-3, 0.0, 1000.0, WATCH),
+         (1e-4, 0.05, 250.0, WATCH / 4)]
 
 
 def stamp_s(msg) -> float:
@@ -77,7 +76,7 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     diag = probe.sub(DiagnosticArray, '/diagnostics', STATE_QOS)
     clock = probe.sub(Clock, '/clock', qos_profile_sensor_data)
     probe.wait_for(lambda: voltage.get_subscription_count() and joints and diag and clock,
-                   timeout=30, what='the twin in time')
+                   timeout=120, what='the twin in time')   # (a fresh numba cache compiles)
     probe.spin_for(0.3)
     values = lambda: diag_values(diag[-1])  # noqa: E731
     assert values()['dynamics'] == 'inertial'
@@ -86,13 +85,22 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     window = 1.0
     slope = clock_slope(probe, clock, window)
     if factor == 0:
-        # as fast as it can: faster than real time at 0.1 ms only in batches of steps
-        assert slope > 1.0 and float(values()['real_time_factor']) > 1.0, slope
+        # as fast as it can: it runs (every step published, so on a loaded machine it
+        # may be slower than real time)
+        assert slope > 0.01, slope
     else:
         # a node that was late (at its start, on a loaded machine) catches up at most
         # MAX_DEBT of simulated time, by design, and may do so inside the window
         from dea_twin.ros.timing import MAX_DEBT
-        assert 0.3 * factor < slope < 1.1 * factor + MAX_DEBT / window, slope
+        assert 0 < slope < 1.1 * factor + MAX_DEBT / window, slope
+    # Every step is published (issue 19), so on this shared 2-core machine the node may
+    # not keep the factor asked: then it slows simulated time and says so, never
+    # silently. What it reports is what the clock shows (both over about a second).
+    probe.spin_for(1.1)
+    reported = float(values()['real_time_factor'])
+    assert 0.3 * slope < reported < 3.0 * slope + 0.05, (reported, slope)
+    if factor and reported < 0.9 * factor:
+        assert 'behind' in diag[-1].status[0].message, diag[-1].status[0].message
 
     voltage.publish(Float64MultiArray(data=COMMAND))
     probe.wait_for(lambda: values()['command_time'] != '', timeout=10, what='the command held')
@@ -127,7 +135,7 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     clocks = np.array([clock_s(c) for c in clock])
     assert np.all(np.diff(clocks) > 0) and clocks[-1] > t_c + watch
     assert latest <= clocks[-1]
-    assert float(values()['real_time_factor']) > (1.0 if factor == 0 else 0.3 * factor)
+    assert float(values()['real_time_factor']) > 0.01
 
     # a refused command: counted, and WARN while the steps go on with the held command
     voltage.publish(Float64MultiArray(data=[6000.0, 0.0, 0.0]))
@@ -197,17 +205,15 @@ def test_a_static_twin_turned_dynamic_holds_its_command(ros_env, probe):
         # the held command's equilibrium is a rest point: it stays there
         assert_allclose(moved.stroke, static.stroke, rtol=0, atol=1e-9)
 
-        # a scene the steps cannot integrate (inertial with massless membrane nodes):
-        # every step fails, counted once, and the last good state stands
+        # a scene the steps cannot integrate (inertial with massless membrane nodes) is
+        # refused before it is taken (params.check_node_scene), and the steps go on
         result = node.set_parameters([Parameter('de_mass', value=0.0),
                                       Parameter('silicone_mass', value=0.0)])
-        assert all(r.successful for r in result), [r.reason for r in result]
-        t_stuck = node._twin.state.t
+        assert not all(r.successful for r in result)
+        assert any('lumped mass' in r.reason for r in result), [r.reason for r in result]
+        t_before = node._twin.state.t
         for _ in range(50):
             rclpy.spin_once(node, timeout_sec=0.01)
-        c = node.counters
-        assert c.failed == 1, c
-        assert node._twin.state.t == t_stuck
-        assert node._level == 'ERROR' and 'lumped mass' in node._summary, node._summary
+        assert node._twin.state.t > t_before and node.counters.failed == 0
     finally:
         node.destroy_node()
