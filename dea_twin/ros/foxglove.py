@@ -465,15 +465,19 @@ def layout_json(twin: str = '/dea_twin') -> str:
     def plot(title: str, path: str, label: str) -> Any:
         return fl.PlotPanel(title=title, config=fl.PlotConfig(
             paths=[fl.PlotSeries(value=path, label=label, array_expansion='byIndex',
-                                 timestamp_method='receiveTime')],
+                                 timestamp_method='headerStamp')],
             show_legend=True, y_axis_label=label))
 
     content = fl.SplitContainer(direction='row', items=[
         fl.SplitItem(proportion=3, content=scene),
         fl.SplitItem(proportion=2, content=fl.SplitContainer(direction='column', items=[
-            fl.SplitItem(content=plot('Strokes', f'{twin}/strokes.data', 'stroke [m]')),
-            fl.SplitItem(content=plot('Capacitance', f'{twin}/capacitance.data',
-                                      'capacitance [F]')),
+            # the stamped forms, by header stamp: simulated time, not when a message
+            # arrived (a loaded machine delivers 1 kHz steps in bursts; by receive time a
+            # 107 Hz ringing read as a 15 Hz wobble)
+            fl.SplitItem(content=plot('Strokes (header stamp)', f'{twin}/strokes_stamped.position',
+                                      'stroke [m]')),
+            fl.SplitItem(content=plot('Capacitance (header stamp)',
+                                      f'{twin}/capacitance_stamped.position', 'capacitance [F]')),
             fl.SplitItem(content=fl.DiagnosticsSummaryPanel(
                 title='Diagnostics', config=fl.DiagnosticsSummaryConfig(
                     topic_to_render='/diagnostics', hardware_id_filter=twin))),

@@ -190,7 +190,8 @@ def test_shipped_layout_is_the_generated_one():
     assert shipped == json.loads(layout_json('/dea_twin'))
     text = json.dumps(shipped)
     for needle in ('"panelType": "ThreeDee"', '"/dea_twin/scene"', '"followTf": "dea_array"',
-                   '"/dea_twin/strokes.data"', '"panelType": "DiagnosticsSummary"',
+                   '"/dea_twin/strokes_stamped.position"', '"headerStamp"',
+                   '"panelType": "DiagnosticsSummary"',
                    '"/diagnostics"'):
         assert needle in text, needle
     assert '"/left/dea_twin/scene"' in layout_json('/left/dea_twin')
