@@ -101,3 +101,56 @@ def _shared_twin():
     if not _TWIN:
         _TWIN.append(dea_twin.Twin(dea_twin.load_scene()))
     return _TWIN[0]
+
+
+# -- issue 18: one validation of a command on every path ---------------------------------
+BAD_HELD = [None, 'x', '4000', [4000], ['4000', 0, 0], [0, float('nan'), 0], [[0, 3000, 0]],
+            [0, 3000, 0, 0], [True, False, True], {'a': 1}]
+
+
+@pytest.mark.parametrize('bad', BAD_HELD, ids=[repr(b)[:20] for b in BAD_HELD])
+def test_advance_on_a_held_command_checks_a_new_one_as_a_fresh_twin_does(bad):
+    # A held command compared its items with float() before any check: None, 'x',
+    # [4000] raised TypeError / ValueError, and '4000' was taken for [4000] while a
+    # fresh twin refused it.
+    scene = dea_twin.load_scene(None, dynamics='inertial', mass_damping=40.0)
+    held = dea_twin.Twin(scene)
+    for _ in range(2):                       # the second call is the held path
+        assert held.advance(1e-4, voltage=[0, 3000, 0]).ok
+    before = held.state
+    fresh = dea_twin.Twin(scene)
+    with pytest.raises(dea_twin.CommandError) as want:
+        fresh.advance(1e-4, voltage=bad)
+    with pytest.raises(dea_twin.CommandError) as got:
+        held.advance(1e-4, voltage=bad)
+    assert str(got.value) == str(want.value)
+    assert held.state is before
+    assert held.advance(1e-4, voltage=np.array([0, 3000, 0], dtype=np.int64)).ok
+
+
+def test_a_nested_command_is_named_by_its_shape(twin):
+    with pytest.raises(dea_twin.CommandError, match=r'shape \(1, 3\) is not a flat list of 3'):
+        twin.update(voltage=[[0, 3000, 0]])   # was 'has 3 values, the scene has 3 taxels'
+
+
+@pytest.mark.parametrize('activation, q0, words', [
+    (np.zeros(5), None, ['5 values', '3 taxels']),
+    ('x', None, ['not a list of numbers']),
+    (np.zeros(3), 'short', ['q0 has shape (5,)', '25 coordinates']),
+    (np.zeros(3), 'nan', ['q0 is not finite']),
+])
+def test_solve_checks_its_command_and_start(twin, activation, q0, words):
+    # Twin.solve took a q0 of 5 coordinates for 25 and solved from it; a NaN q0 was
+    # searched from; a bad activation raised numpy's ValueError.
+    q = twin.reference.q
+    q = q if q0 is None else q[:5] if q0 == 'short' else q * np.nan
+    with pytest.raises(dea_twin.CommandError) as info:
+        twin.solve(activation, q)
+    for w in words:
+        assert w in str(info.value), (w, str(info.value))
+
+
+@pytest.mark.parametrize('max_step', [0, -1, float('nan'), float('inf'), 'a', True])
+def test_twin_max_step_is_a_finite_positive_number(max_step):
+    with pytest.raises(dea_twin.SceneError, match='max_step'):
+        dea_twin.Twin(dea_twin.load_scene(), max_step=max_step)

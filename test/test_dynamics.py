@@ -561,3 +561,108 @@ def test_bad_times_and_commands_change_nothing(t):
     with pytest.raises(CommandError):
         twin.simulate([0.01], voltage=[0.0, 1000.0, 0.0], rtol=-1.0)
     assert twin.state is before
+
+
+# -- issue 18 -------------------------------------------------------------------------------
+def test_energy_residual_is_the_numerical_damping_of_an_undamped_step():
+    # Undamped, ideal source (no dashpot, branch or resistor): K + V is conserved at its
+    # value just after the step, V(q0; a) (the static model's energy, energy.py, not the
+    # dynamics kernel). The Trajectory's energy_residual is the departure from it.
+    from dea_twin.model.activation import effective_de_stiffness
+    from dea_twin.model.energy import Energy
+    scene = dea_twin.load_scene(None, taxels=2, spacer_mass=0.006, de_stiffness=14000.0)
+    for key in ('de_damping', 'silicone_damping', 'bias_damping', 'de_relaxation_strength',
+                'electrode_resistance'):
+        assert not np.any(getattr(scene, key)), key
+    u = np.array([2500.0, 0.0])
+    t = np.linspace(0.0, 0.05, 51)
+    runs = {}
+    for rtol in (1e-4, 1e-6):
+        twin = dea_twin.Twin(scene)
+        q0 = twin.state.q
+        runs[rtol] = traj = twin.simulate(t, voltage=u, rtol=rtol)
+        energy = Energy(twin.geometry,
+                        effective_de_stiffness((u / scene.full_activation_voltage) ** 2, scene))
+        closed = np.array([energy.evaluate(q)[0] for q in traj.q]) + traj.kinetic
+        closed -= energy.evaluate(q0)[0]
+        assert traj.ok and not np.any(traj.dissipated)
+        assert_allclose(traj.energy_residual, closed, atol=1e-12 * traj.kinetic.max())
+        assert traj.energy['residual'] is traj.energy_residual
+    coarse, fine = runs[1e-4].energy_residual, runs[1e-6].energy_residual
+    assert coarse[0] == 0.0
+    # the default rtol's numerical damping takes > 10 % of the peak kinetic energy
+    # (measured 25 %) while 'dissipated' stays 0; the residual shows it, and it falls
+    # with rtol
+    assert coarse[-1] < -0.1 * runs[1e-4].kinetic.max()
+    assert abs(fine[-1]) < 0.1 * abs(coarse[-1])
+
+
+def test_one_far_output_time_is_reached():
+    # The minimum step was 1e-14 of the end time: simulate([1e15]) set it at 10 s and
+    # failed at 1.4 ms ("no step meets the error target").
+    twin = twin_of(mass_damping=30.0)
+    traj = twin.simulate([1e15], voltage=[0.0, 2000.0, 0.0])
+    assert traj.ok, traj.message
+    settled = dea_twin.Twin(twin.scene).update(voltage=[0.0, 2000.0, 0.0])
+    assert_allclose(traj.stroke[-1], settled.stroke, rtol=1e-4, atol=1e-10)
+
+
+def test_rtol_has_the_scene_key_s_floor():
+    replace = dea_twin.load_scene().replace
+    lo = response.KEY_BY_NAME['dynamics_rtol'].bounds[0]
+    assert response.RTOL_FLOOR == lo == 1e-9
+    twin = twin_of()
+    with pytest.raises(CommandError, match=r'rtol=5e-10 must be a number in \[1e-09, 1\)'):
+        twin.simulate([1e-3], voltage=[0.0, 1000.0, 0.0], rtol=5e-10)
+    with pytest.raises(CommandError, match='rtol=1e-16'):
+        twin.advance(1e-3, voltage=[0.0, 1000.0, 0.0], rtol=1e-16)
+    with pytest.raises(SceneError, match="'dynamics_rtol': value 5e-10"):
+        replace(dynamics_rtol=5e-10)
+    assert twin.simulate([1e-3], voltage=[0.0, 1000.0, 0.0], rtol=np.float32(1e-5)).ok
+
+
+def test_lumped_mass_of_a_scene_is_model_md_s():
+    scene = dea_twin.load_scene(None, **SCENE)
+    from dea_twin.model.dynamics import lumped_mass as of_scene
+    assert_allclose(of_scene(scene), lumped_mass(scene), rtol=1e-15)
+
+
+def test_massless_scenes_refuse_inertia_and_have_no_modes():
+    massless = dict(de_mass=0.0, silicone_mass=0.0, spacer_mass=0.0)
+    twin = twin_of(dynamics='inertial', **massless)
+    with pytest.raises(SceneError, match='needs every lumped mass > 0'):
+        twin.linearize()           # was a StateSpace with 1625 NaN/inf entries
+    with pytest.raises(SceneError, match='needs every lumped mass > 0'):
+        twin.simulate([1e-3], voltage=[0.0, 1000.0, 0.0])
+    with pytest.raises(SceneError, match='needs every lumped mass > 0'):
+        response.check_dynamics(twin.scene)
+    quasi = twin_of(dynamics='quasi_static', electrode_resistance=1e6, **massless)
+    response.check_dynamics(quasi.scene)
+    assert np.all(np.isfinite(quasi.linearize().A))
+    with pytest.raises(SceneError, match='modes need a lumped mass > 0'):
+        twin.modes()               # was scipy's IndexError
+    # spacer_inertia > 0 the only mass left: the modes of the rotations alone
+    m = twin_of(spacer_inertia=[1e-8, 2e-8, 3e-8], **massless).modes()
+    assert m.ok and len(m.frequencies) == 3
+
+
+def test_a_coordinate_far_lighter_than_the_rest_is_condensed_out_of_the_modes():
+    # spacer_inertia 1e-30 kg m^2: eigh(K, M) returned twelve equal negative
+    # 'frequencies' (-2.6e5 Hz, "unstable") at a verified minimum. Condensed out, the
+    # other modes are those of a light inertia's limit.
+    light = twin_of(spacer_inertia=1e-30).modes()
+    lighter = twin_of(spacer_inertia=1e-13).modes(count=6)
+    assert light.ok and np.all(light.frequencies > 0)
+    assert len(light.frequencies) == 25 - 3
+    assert_allclose(light.frequencies[:6], lighter.frequencies, rtol=1e-5)
+
+
+@pytest.mark.parametrize('count', [0, -1, 'a', float('nan'), True, 2.0, None])
+def test_modes_count_is_a_whole_number(count):
+    twin = twin_of()
+    if count is None:
+        assert len(twin.modes(count=count).frequencies) == 25
+        return
+    with pytest.raises(CommandError, match='must be a whole number >= 1'):
+        twin.modes(count=count)
+    assert len(twin.modes(count=np.int64(2)).frequencies) == 2

@@ -39,6 +39,9 @@ def test_simulate_writes_csv_and_png_matching_the_api(capsys, tmp_path):
     assert_allclose([float(rows[-1][f'stroke{i}']) for i in (1, 2, 3)], traj.stroke[-1],
                     rtol=1e-9, atol=1e-15)
     assert_allclose(record['final_stroke'], traj.stroke[-1], rtol=1e-12, atol=1e-18)
+    # issue 18: the energy balance's residual is a column too
+    assert_allclose([float(r['energy_residual']) for r in rows], traj.energy_residual,
+                    rtol=1e-9, atol=1e-12 * float(np.max(np.abs(traj.work))))
 
 
 def test_simulate_errors_are_one_line_exit_2(capsys, tmp_path):

@@ -69,7 +69,16 @@ HOSTILE = [
     ('deep_maps', _nested_maps(40), ['nested deeper than 32']),
     ('deep_flow', H + '    taxels: ' + '[' * 100_000 + ']' * 100_000 + '\n', ['nest']),
     ('taxels_1e9', H + '    taxels: 1e9\n', ["'taxels'", '100000', 'GB']),
-    ('taxels_huge_int', H + '    taxels: ' + '9' * 400 + '\n', ["'taxels'", 'finite', '...']),
+    ('taxels_huge_int', H + '    taxels: ' + '9' * 400 + '\n', ["'taxels'", 'finite',
+                                                                 '400 digits']),
+    # issue 18: beyond Python's int-string limit (4300 digits) int() raised ValueError
+    ('taxels_int_past_the_limit', H + '    taxels: ' + '9' * 5000 + '\n',
+     ['5000 digits', 'line 3', 'longer than 4300 digits']),
+    ('hex_past_the_limit', H + '    taxels: 0x' + 'f' * 4400 + '\n', ['4400 digits']),
+    # issue 18: YAML 1.1 base 60 read '1:40' as 100; rcl reads it as text
+    ('sexagesimal_int', H + '    taxels: 1:40\n', ["'taxels'", "'1:40'", 'not a number']),
+    ('sexagesimal_float', H + '    de_stiffness: 1:30.5\n',
+     ["'de_stiffness'", "'1:30.5'", 'not a number']),
     ('max_iterations_1e20', H + '    max_iterations: 1e20\n', ["'max_iterations'", 'whole number']),
     ('max_iterations_half', H + '    max_iterations: 2.5\n', ["'max_iterations'", 'whole number']),
     ('duplicate_key', H + '    taxels: 3\n    taxels: 4\n',

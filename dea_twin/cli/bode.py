@@ -6,13 +6,23 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 
 import numpy as np
 
 from ..model.errors import CommandError
 from ..model.twin import Twin
-from .common import add_scene_arguments, parse_list, scene_from_args
+from .common import (add_scene_arguments, output_dir, parse_list, quiet_numerics,
+                     replacing, scene_from_args)
+
+SETTLE = 0.3            # [s] simulated per checked frequency, at least (the transient's decay)
+PER_CYCLE = 40          # held samples per cycle of a checked sine
+# A check at f takes PER_CYCLE max(12, f SETTLE) advance() calls (~0.4 ms each, measured:
+# 5000 Hz, 60 000 calls, took 26 s), so f is capped at MAX_CHECK_HZ (24 000 calls, ~10 s)
+# and the count of checks at MAX_CHECKS: a bode run checks for ~80 s at most.
+MAX_CHECK_HZ = 2000.0
+MAX_CHECKS = 8
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -38,12 +48,27 @@ def frequency_response(ss, i: int, f: np.ndarray) -> np.ndarray:
     return np.array([c @ np.linalg.solve(2j * np.pi * fk * eye - A, b) + d for fk in f])
 
 
+def check_frequencies(text: str) -> list[float]:
+    """The --check frequencies [Hz]: at most MAX_CHECKS, each finite in (0, MAX_CHECK_HZ];
+    CommandError naming the value otherwise ('' is none)."""
+    freqs = parse_list(text, 'check') if text else []
+    if len(freqs) > MAX_CHECKS:
+        raise CommandError(f'--check: {len(freqs)} frequencies, at most {MAX_CHECKS} '
+                           f'(each simulates {SETTLE:g} s or more)')
+    for fc in freqs:
+        if not (math.isfinite(fc) and 0 < fc <= MAX_CHECK_HZ):
+            raise CommandError(f'--check {fc!r} Hz: must be in (0, {MAX_CHECK_HZ:g}] Hz (a check '
+                               f'simulates {PER_CYCLE} samples per cycle for {SETTLE:g} s)')
+    return freqs
+
+
 def simulated_gain(twin: Twin, taxel: int, u0: np.ndarray, f: float, amplitude: float,
-                   settle: float = 0.3, per_cycle: int = 40) -> complex:
+                   settle: float = SETTLE, per_cycle: int = PER_CYCLE) -> complex:
     """The complex gain stroke / voltage of taxel ``taxel`` (0-based) at f [Hz] from a sine
     held at per_cycle samples per cycle (each sample the sine at the middle of its hold,
     so the hold's half-sample lag is taken out), fitted over the last half of at least
-    ``settle`` seconds (and 12 cycles), after the start's transient has decayed."""
+    ``settle`` seconds (and 12 cycles), after the start's transient has decayed.
+    f in (0, MAX_CHECK_HZ] (:func:`check_frequencies`)."""
     cycles = max(12, int(np.ceil(f * settle)))
     dt = 1.0 / (f * per_cycle)
     start = twin.state
@@ -64,13 +89,16 @@ def simulated_gain(twin: Twin, taxel: int, u0: np.ndarray, f: float, amplitude: 
     return complex(a, b) / amplitude       # y = Im{G e^{i w t}} amp = amp (Re G sin + Im G cos)
 
 
+@quiet_numerics
 def run(args: argparse.Namespace) -> int:
     scene = scene_from_args(args)
     N = scene.n
     if not 1 <= args.taxel <= N:
         raise CommandError(f'--taxel {args.taxel}: the scene has taxels 1..{N}')
-    if not (0 < args.fmin < args.fmax):
-        raise CommandError(f'--fmin {args.fmin!r}, --fmax {args.fmax!r}: need 0 < fmin < fmax')
+    if not (0 < args.fmin < args.fmax and math.isfinite(args.fmax)):
+        raise CommandError(f'--fmin {args.fmin!r}, --fmax {args.fmax!r}: need 0 < fmin < fmax, '
+                           'finite')
+    freqs = check_frequencies(args.check)
     i = args.taxel - 1
     u0 = (np.array(parse_list(args.bias, 'bias')) if args.bias
           else np.full(N, 0.5 * scene.full_activation_voltage))
@@ -81,17 +109,38 @@ def run(args: argparse.Namespace) -> int:
     ss = twin.linearize()
     f = np.logspace(np.log10(args.fmin), np.log10(args.fmax), 400)
     H = frequency_response(ss, i, f)
+    if not np.all(np.isfinite(H)):
+        raise CommandError(f'the frequency response of taxel {args.taxel} is not finite '
+                           f'(the linearisation at the bias is singular)')
+    output_dir(args.output)
     checks = []
-    for fc in (parse_list(args.check, 'check') if args.check else []):
+    for fc in freqs:
         lin = complex(frequency_response(ss, i, np.array([fc]))[0])
         sim = simulated_gain(twin, i, u0, fc, 0.01 * max(u0[i], 1.0))
         checks.append({'f': fc, 'linear': [abs(lin), float(np.angle(lin, deg=True))],
                        'simulated': [abs(sim), float(np.angle(sim, deg=True))],
                        'magnitude_error': abs(abs(sim) / abs(lin) - 1),
                        'phase_error_deg': float(np.angle(sim / lin, deg=True))})
-    os.makedirs(args.output, exist_ok=True)
     csv_path = os.path.join(args.output, 'bode.csv')
     png_path = os.path.join(args.output, 'bode.png')
+    with replacing(csv_path, png_path) as (csv_tmp, png_tmp):
+        write_outputs(csv_tmp, png_tmp, f, H, checks, args.taxel)
+    if args.json:
+        print(json.dumps({'taxel': args.taxel, 'dc_gain': float(abs(H[0])), 'checks': checks,
+                          'csv': csv_path, 'png': png_path}))
+    else:
+        print(f'taxel {args.taxel}: |G| at {f[0]:g} Hz = {abs(H[0]) * 1e9:.4g} nm/V '
+              f'-> {csv_path}, {png_path}')
+        for c in checks:
+            print(f"  {c['f']:g} Hz: linear {c['linear'][0] * 1e9:.4g} nm/V "
+                  f"{c['linear'][1]:.2f} deg, simulated {c['simulated'][0] * 1e9:.4g} nm/V "
+                  f"{c['simulated'][1]:.2f} deg")
+    return 0
+
+
+def write_outputs(csv_path: str, png_path: str, f: np.ndarray, H: np.ndarray, checks: list,
+                  taxel: int) -> None:
+    """bode.csv (f [Hz], |G| [m/V], phase [deg]) and bode.png of the response H at f (K,)."""
     with open(csv_path, 'w', newline='') as fh:
         w = csv.writer(fh)
         w.writerow(['f', 'magnitude', 'phase_deg'])
@@ -108,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         a2.semilogx(c['f'], c['simulated'][1], 'o', color='C1')
     if checks:
         a1.plot([], [], 'o', color='C1', label='simulated sine')
-    a1.set_ylabel(f'|stroke{args.taxel} / v{args.taxel}| [nm/V]')
+    a1.set_ylabel(f'|stroke{taxel} / v{taxel}| [nm/V]')
     a2.set_ylabel('phase [deg]')
     a2.set_xlabel('f [Hz]')
     a1.legend()
@@ -116,14 +165,3 @@ def run(args: argparse.Namespace) -> int:
         ax.grid(True, which='both', alpha=0.3)
     fig.savefig(png_path, dpi=110)
     plt.close(fig)
-    if args.json:
-        print(json.dumps({'taxel': args.taxel, 'dc_gain': float(abs(H[0])), 'checks': checks,
-                          'csv': csv_path, 'png': png_path}))
-    else:
-        print(f'taxel {args.taxel}: |G| at {f[0]:g} Hz = {abs(H[0]) * 1e9:.4g} nm/V '
-              f'-> {csv_path}, {png_path}')
-        for c in checks:
-            print(f"  {c['f']:g} Hz: linear {c['linear'][0] * 1e9:.4g} nm/V "
-                  f"{c['linear'][1]:.2f} deg, simulated {c['simulated'][0] * 1e9:.4g} nm/V "
-                  f"{c['simulated'][1]:.2f} deg")
-    return 0

@@ -4,11 +4,31 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import os
-from typing import Iterator
+import warnings
+from typing import Callable, Iterator
 
 from ..model.errors import OutputError, SceneError
 from ..model.scene import NODE_NAME, Scene, load_scene, parse_value, shown
+
+
+def quiet_numerics(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """``run`` of a subcommand with numpy's, scipy's and matplotlib's warnings silenced.
+
+    The CLI's stderr is one line: the error, if any. A RuntimeWarning (numpy's overflow,
+    scipy's LinAlgWarning) or a UserWarning (matplotlib's 'Data has no positive values'
+    for a gain of 0, scipy.signal's BadCoefficients) added lines before it (measured:
+    ``bode --bias 0,0,0``, ``bode --fmin 1e-300 --fmax 1e300``). A result they would
+    spoil is refused by its own check (a non-finite frequency response, for one).
+    """
+    @functools.wraps(run)
+    def quiet(args: argparse.Namespace) -> int:
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', RuntimeWarning)
+            warnings.simplefilter('ignore', UserWarning)
+            return run(args)
+    return quiet
 
 
 def add_scene_arguments(p: argparse.ArgumentParser) -> None:

@@ -9,7 +9,8 @@ import os
 import numpy as np
 
 from ..model.twin import Twin
-from .common import add_scene_arguments, parse_list, scene_from_args
+from .common import (add_scene_arguments, output_dir, parse_list, quiet_numerics,
+                     replacing, scene_from_args)
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -56,18 +57,21 @@ def plot_shapes(path: str, twin, modes, count: int = 6) -> None:
     plt.close(fig)
 
 
+@quiet_numerics
 def run(args: argparse.Namespace) -> int:
     twin = Twin(scene_from_args(args))
     if args.voltage is not None:
         twin.update(voltage=parse_list(args.voltage, 'voltage'))
     elif args.activation is not None:
         twin.update(activation=parse_list(args.activation, 'activation'))
-    m = twin.modes(count=max(1, args.count))
+    if args.output:
+        output_dir(args.output)
+    m = twin.modes(count=args.count)        # CommandError for --count 0 or -1
     png = None
     if args.output:
-        os.makedirs(args.output, exist_ok=True)
         png = os.path.join(args.output, 'modes.png')
-        plot_shapes(png, twin, m)
+        with replacing(png) as (tmp,):
+            plot_shapes(tmp, twin, m)
     if args.json:
         print(json.dumps({'ok': bool(m.ok), 'message': m.message,
                           'frequencies': [float(f) for f in m.frequencies], 'png': png}))

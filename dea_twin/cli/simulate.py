@@ -11,8 +11,10 @@ import sys
 import numpy as np
 
 from ..model.errors import CommandError
+from ..model.response import check_output_count
 from ..model.twin import Twin
-from .common import add_scene_arguments, parse_list, scene_from_args
+from .common import (add_scene_arguments, output_dir, parse_list, quiet_numerics,
+                     replacing, scene_from_args)
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -36,14 +38,14 @@ def write_csv(path: str, traj) -> None:
     N = traj.stroke.shape[1]
     cols = (['t'] + [f'stroke{i + 1}' for i in range(N)] + [f'voltage{i + 1}' for i in range(N)]
             + [f'current{i + 1}' for i in range(N)] + [f'capacitance{i + 1}' for i in range(N)]
-            + ['kinetic', 'potential', 'dissipated', 'work'])
+            + ['kinetic', 'potential', 'dissipated', 'work', 'energy_residual'])
     with open(path, 'w', newline='') as f:
         w = csv.writer(f)
         w.writerow(cols)
         for k in range(len(traj.t)):
             row = [traj.t[k], *traj.stroke[k], *traj.voltage[k], *traj.current[k],
                    *traj.capacitance[k], traj.kinetic[k], traj.potential[k],
-                   traj.dissipated[k], traj.work[k]]
+                   traj.dissipated[k], traj.work[k], traj.energy_residual[k]]
             w.writerow([f'{x:.12g}' for x in row])
 
 
@@ -74,6 +76,7 @@ def plot(path: str, traj, title: str) -> None:
     plt.close(fig)
 
 
+@quiet_numerics
 def run(args: argparse.Namespace) -> int:
     if not (args.duration > 0 and np.isfinite(args.duration)):
         raise CommandError(f'--duration {args.duration!r}: must be a finite number > 0')
@@ -81,15 +84,17 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f'--samples {args.samples!r}: must be >= 2')
     scene = scene_from_args(args)
     twin = Twin(scene)
+    check_output_count(args.samples, twin.system.n, '--samples')   # before the times exist
     t = np.linspace(0.0, args.duration, args.samples)
     kw = ({'voltage': parse_list(args.voltage, 'voltage')} if args.voltage is not None
           else {'activation': parse_list(args.activation, 'activation')})
+    output_dir(args.output)
     traj = twin.simulate(t, rtol=args.rtol, **kw)
-    os.makedirs(args.output, exist_ok=True)
     csv_path = os.path.join(args.output, 'simulate.csv')
     png_path = os.path.join(args.output, 'simulate.png')
-    write_csv(csv_path, traj)
-    plot(png_path, traj, f'{traj.level} response, rtol {traj.rtol:g}')
+    with replacing(csv_path, png_path) as (csv_tmp, png_tmp):
+        write_csv(csv_tmp, traj)
+        plot(png_tmp, traj, f'{traj.level} response, rtol {traj.rtol:g}')
     record = {'ok': bool(traj.ok), 'status': int(traj.status), 'message': traj.message,
               'level': traj.level, 'event_time': traj.event_time,
               'event_taxel': traj.event_taxel, 'steps': traj.steps, 'rejected': traj.rejected,

@@ -27,7 +27,10 @@ def _command(values, n: int, name: str) -> tuple[np.ndarray, float, float]:
         a = raw.astype(float)
     except (TypeError, ValueError, OverflowError):
         raise CommandError(f'{name} command {shown(values)} is not a list of numbers') from None
-    if a.ndim != 1 or a.shape[0] != n:
+    if a.ndim != 1:     # [[0, 3000, 0]] was 'has 3 values, the scene has 3 taxels'
+        raise CommandError(f'{name} command of shape {a.shape} is not a flat list of {n} '
+                           'numbers')
+    if a.shape[0] != n:
         raise CommandError(f'{name} command has {a.size} values, the scene has {n} taxels')
     lo, hi = bounds(a)
     if not (-np.inf < lo and hi < np.inf):

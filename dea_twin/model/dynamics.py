@@ -101,6 +101,25 @@ class DynState:
     h: float = 0.0
 
 
+def lumped_mass(scene) -> np.ndarray:
+    """Diagonal of M (n = 9N - 2,) [kg, kg m^2] of a scene (MODEL.md 10, the lumping of
+    section 3): a function of the scene keys alone, so a scene can be checked for the
+    inertial level without building its system."""
+    s = scene
+    N = s.n
+    blocks = np.zeros((N, BLOCK))
+    end = s.silicone_mass / 2 + s.de_mass / 2
+    blocks[:, 0] = blocks[:, 1] = end                      # B_i
+    blocks[:, 2] = blocks[:, 3] = s.spacer_mass + s.de_mass  # G_i
+    J = (s.spacer_mass * s.spacer_radius**2 / 3 + s.de_mass * s.spacer_radius**2
+         if s.spacer_inertia is None else s.spacer_inertia)
+    blocks[:, 4] = J                                       # theta_i
+    blocks[:, 5] = blocks[:, 6] = end                      # E_i
+    junction = s.silicone_mass[:-1] / 2 + s.silicone_mass[1:] / 2
+    blocks[:-1, 7] = blocks[:-1, 8] = junction             # F_i, i < N
+    return np.ascontiguousarray(blocks.reshape(-1)[:9 * N - 2])
+
+
 class DynamicSystem:
     """The time response's physics of one :class:`~dea_twin.model.system.System`.
 
@@ -156,20 +175,8 @@ class DynamicSystem:
 
     # -- constant matrices ---------------------------------------------------------
     def _mass(self) -> np.ndarray:
-        """Diagonal of M (n,) [kg, kg m^2] (MODEL.md 10, the lumping of section 3)."""
-        s = self.scene
-        N = s.n
-        blocks = np.zeros((N, BLOCK))
-        end = s.silicone_mass / 2 + s.de_mass / 2
-        blocks[:, 0] = blocks[:, 1] = end                      # B_i
-        blocks[:, 2] = blocks[:, 3] = s.spacer_mass + s.de_mass  # G_i
-        J = (s.spacer_mass * s.spacer_radius**2 / 3 + s.de_mass * s.spacer_radius**2
-             if s.spacer_inertia is None else s.spacer_inertia)
-        blocks[:, 4] = J                                       # theta_i
-        blocks[:, 5] = blocks[:, 6] = end                      # E_i
-        junction = s.silicone_mass[:-1] / 2 + s.silicone_mass[1:] / 2
-        blocks[:-1, 7] = blocks[:-1, 8] = junction             # F_i, i < N
-        return np.ascontiguousarray(blocks.reshape(-1)[:self.n])
+        """Diagonal of M (n,) [kg, kg m^2] (:func:`lumped_mass`)."""
+        return lumped_mass(self.scene)
 
     def packed(self) -> tuple:
         """The constants every compiled function takes (:data:`PACKED_FIELDS`)."""

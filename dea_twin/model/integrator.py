@@ -822,6 +822,9 @@ def _integrate(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, 
                   bT, dinv, rates0, werr, work)
 
 
+MIN_STEP_RELATIVE = 1e-14     # the smallest step, relative to the time (see _march)
+
+
 @kernels.jit_borrowed
 def _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixed,
            newton_tol, max_newton, max_steps, gde, taude, crossed, energy,
@@ -880,7 +883,9 @@ def _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixe
     rejected = 0
     newton = 0
     failed = 0
-    h_min = 1e-14 * max(t_end, 1e-3)
+    # The smallest step: 1e-14 of the current time (below ~50 roundings of t, t + h
+    # is t), floored at 1e-17 s near t = 0. Relative to t, not to t_end: one output
+    # time far away (simulate([1e15])) made it 10 s and failed the first stiff step.
     if h_max <= 0.0:
         h_max = np.inf
     code = 0
@@ -966,7 +971,7 @@ def _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixe
             failed += 1
             factor[0] = 0
             h = 0.25 * hh
-            if h < h_min:
+            if h < MIN_STEP_RELATIVE * max(abs(t), 1e-3):
                 code = 3 if (st == 2 and level == 1) else 2
                 stats[S_T_EVENT] = t
                 break
@@ -1011,7 +1016,7 @@ def _march(q, v, e, Q, t, t_out, u, level, P, rtol, tol_s, tol_Q, h, h_max, fixe
                 rejected += 1
                 just_rejected = True
                 h = hh * max(0.2, 0.9 * err ** (-expo))
-                if h < h_min:
+                if h < MIN_STEP_RELATIVE * max(abs(t), 1e-3):
                     code = 2
                     stats[S_T_EVENT] = t
                     break

@@ -21,15 +21,18 @@ lowest mode), is below rtol, else 'inertial'.
 from __future__ import annotations
 
 import math
+import numbers
 import weakref
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .activation import as_command, check_activation
-from .dynamics import (INERTIAL, QUASI_STATIC, DynamicSystem, DynState, outputs, state_terms)
+from .activation import as_command, check_activation, voltage_command
+from .dynamics import (INERTIAL, QUASI_STATIC, DynamicSystem, DynState, lumped_mass, outputs,
+                       state_terms)
 from .errors import CommandError, PullInError, SceneError
 from .geometry import BLOCK, Q_GX, Q_GY, Q_TH
+from .scene import KEY_BY_NAME, shown
 from .integrator import (BRANCH_LOST, MAX_STEPS, OK, PULL_IN, IntegratorOptions,
                          StepperMemory, integrate, segment_state)
 from .solver import SolveResult
@@ -37,6 +40,14 @@ from .status import Status
 
 # Smallest stroke scale of a call, relative to L_ref (a command that moves nothing).
 STROKE_FLOOR = 1e-4
+# Output times x coordinates n of one simulate() call, at most. A Trajectory and the
+# integrator's output arrays hold ~45 floats per output time and coordinate-sized row
+# (measured: ~1.1 kB per output time at N = 3, n = 25), so 2^22 is ~190 MB: 167 772
+# times at N = 3, 4 670 at N = 100. Beyond it a call is refused before any work
+# (10^7 times at N = 3 needed > 8 GB); split it into several calls.
+MAX_OUTPUT_VALUES = 1 << 22
+# The smallest rtol of a call: the floor of the scene key dynamics_rtol (one floor).
+RTOL_FLOOR = KEY_BY_NAME['dynamics_rtol'].bounds[0]
 
 _SYSTEMS: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
 # Each system's settled strokes per command (the stroke scale rtol is relative to).
@@ -63,8 +74,11 @@ class Trajectory:
     [C]; capacitance (T, N) [F]; current (T, N) [A] into each taxel; activation (T, N);
     internal (T, N, 4) e_j [m]. Energies (T,) [J]: kinetic, potential (V + W),
     dissipated and work (by the sources through the activation, MODEL.md 10; both since
-    the start of this call). ok: every requested time was reached without a pull-in or
-    failure; otherwise the arrays stop at the last good output time and status /
+    the start of this call); energy_residual = kinetic + potential + dissipated - work
+    - (kinetic + potential at the start, before the command): 0 for the exact response,
+    so it is the integration's energy error, negative where the scheme's numerical
+    damping takes energy that ``dissipated`` does not count (docs/DYNAMICS.md). ok:
+    every requested time was reached without a pull-in or failure; otherwise the arrays stop at the last good output time and status /
     message / event_time say why and when.
     """
 
@@ -85,6 +99,7 @@ class Trajectory:
     potential: np.ndarray = field(repr=False)
     dissipated: np.ndarray = field(repr=False)
     work: np.ndarray = field(repr=False)
+    energy_residual: np.ndarray = field(repr=False)
     ok: bool
     status: Status
     message: str
@@ -102,7 +117,8 @@ class Trajectory:
     def energy(self) -> dict[str, np.ndarray]:
         """The energy terms by name (T,) [J]."""
         return {'kinetic': self.kinetic, 'potential': self.potential,
-                'dissipated': self.dissipated, 'work': self.work}
+                'dissipated': self.dissipated, 'work': self.work,
+                'residual': self.energy_residual}
 
 
 @dataclass(frozen=True)
@@ -126,12 +142,7 @@ def electrode_command(twin, voltage=None, activation=None) -> tuple[np.ndarray, 
     if (activation is None) == (voltage is None):
         raise CommandError('give exactly one of activation= or voltage=')
     if voltage is not None:
-        u = as_command(voltage, s.n, 'voltage')
-        if u.min() < 0 or u.max() > s.max_voltage:
-            i = int(np.flatnonzero((u < 0) | (u > s.max_voltage))[0])
-            raise CommandError(f'voltage command: taxel {i + 1} value {float(u[i])!r} V is '
-                               f'outside [0, max_voltage={s.max_voltage!r}] V')
-        return u, True
+        return voltage_command(voltage, s)[0], True
     a = check_activation(activation, s)
     return s.full_activation_voltage * np.sqrt(a), False
 
@@ -159,16 +170,41 @@ def level_of(twin, rtol: float) -> str:
     dsys = dynamic_system(twin.system)
     if not np.all(dsys.R > 0):
         return 'inertial'
+    if not np.all(dsys.mass > 0):
+        return 'quasi_static'           # a massless coordinate: inertial cannot step it
     f1 = float(modes(twin, count=1).frequencies[0])
     rc = float(np.min(dsys.R * dsys.capacitance(twin.state.q)))
     return 'quasi_static' if f1 > 0 and 1.0 / (2 * np.pi * f1 * rc) <= rtol else 'inertial'
 
 
-def _check_times(t) -> np.ndarray:
+def max_output_times(n: int) -> int:
+    """The most output times one simulate() call takes for n coordinates (MAX_OUTPUT_VALUES)."""
+    return max(1, MAX_OUTPUT_VALUES // max(n, 1))
+
+
+def check_output_count(count: int, n: int, what: str = 'simulate') -> None:
+    """CommandError when ``count`` output times exceed :func:`max_output_times` of n."""
+    cap = max_output_times(n)
+    if count > cap:
+        raise CommandError(f'{what}: {count} output times is more than {cap}, the most one call '
+                           f'takes for n = {n} coordinates (output times x n <= '
+                           f'{MAX_OUTPUT_VALUES}, ~45 B each); split it into several calls')
+
+
+def _check_times(t, n: int = 1) -> np.ndarray:
+    """The output times (T,) [s] after now as floats; CommandError naming the problem.
+    n: the coordinates of the system (the cap on T, :func:`check_output_count`)."""
+    size = getattr(t, 'size', None) if isinstance(t, np.ndarray) else (
+        len(t) if isinstance(t, (list, tuple, range)) else None)
+    if size is not None:
+        check_output_count(size, n)         # before a copy of a huge list is made
     try:
-        t = np.asarray(t, dtype=float)
-    except (TypeError, ValueError):
-        raise CommandError(f'times {t!r} are not a list of numbers') from None
+        raw = np.asarray(t)
+        if raw.dtype.kind not in 'iuf':     # text, booleans, None, objects are not times
+            raise TypeError
+        t = raw.astype(float)
+    except (TypeError, ValueError, OverflowError):
+        raise CommandError(f'times {shown(t)} are not a list of numbers') from None
     if t.ndim == 0:
         t = t.reshape(1)
     if t.ndim != 1 or t.size == 0:
@@ -186,11 +222,22 @@ def _check_times(t) -> np.ndarray:
     return t
 
 
+def _check_dt(dt) -> float:
+    """advance()'s dt [s] as a float: one finite number > 0 (a list, text or a bool is a
+    CommandError naming dt, not the times of simulate())."""
+    if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, numbers.Real) or not (
+            math.isfinite(dt) and dt > 0):
+        raise CommandError(f'dt={shown(dt)} must be one finite number > 0 [s]')
+    return float(dt)
+
+
 def _check_rtol(rtol, scene) -> float:
+    """rtol as a float in [RTOL_FLOOR, 1) (None: the scene's dynamics_rtol)."""
     rtol = scene.dynamics_rtol if rtol is None else rtol
-    if isinstance(rtol, bool) or not isinstance(rtol, (int, float)) or not (
-            math.isfinite(rtol) and 0 < rtol < 1):
-        raise CommandError(f'rtol={rtol!r} must be a number in (0, 1)')
+    if isinstance(rtol, (bool, np.bool_)) or not isinstance(rtol, numbers.Real) or not (
+            math.isfinite(rtol) and RTOL_FLOOR <= rtol < 1):
+        raise CommandError(f'rtol={shown(rtol)} must be a number in [{RTOL_FLOOR:g}, 1) (the '
+                           'floor of the scene key dynamics_rtol)')
     return float(rtol)
 
 
@@ -243,11 +290,26 @@ def _stroke_scale(twin, u: np.ndarray, is_voltage: bool, dsys: DynamicSystem) ->
     return max(scale, target, STROKE_FLOOR * dsys.scaling.length)
 
 
+def _check_masses(mass: np.ndarray) -> None:
+    """SceneError unless every lumped mass (n,) is > 0: the inertial level needs M^-1."""
+    if np.any(mass <= 0):
+        raise SceneError("dynamics 'inertial' needs every lumped mass > 0 (de_mass, "
+                         "silicone_mass, spacer_mass, spacer_inertia); use 'quasi_static'")
+
+
+def check_dynamics(scene) -> None:
+    """SceneError when the scene's ``dynamics`` cannot be stepped: 'inertial', or 'auto'
+    with an electrode of R = 0 (it then runs inertial, :func:`level_of`), with a lumped
+    mass of 0. Pure (no system is built): the ROS node's start-up and live parameter
+    checks use it, so a change is refused rather than every step failing after it."""
+    if scene.dynamics == 'inertial' or (
+            scene.dynamics == 'auto' and not np.all(scene.electrode_resistance > 0)):
+        _check_masses(lumped_mass(scene))
+
+
 def _level_code(level: str, dsys: DynamicSystem) -> int:
     if level == 'inertial':
-        if np.any(dsys.mass <= 0):
-            raise SceneError("dynamics 'inertial' needs every lumped mass > 0 (de_mass, "
-                             "silicone_mass, spacer_mass, spacer_inertia); use 'quasi_static'")
+        _check_masses(dsys.mass)
         return INERTIAL
     return QUASI_STATIC
 
@@ -334,12 +396,13 @@ def simulate(twin, t, voltage=None, activation=None, rtol: float | None = None):
     stroke and the static stroke of the command. Raises CommandError before anything
     is computed.
     """
-    t_rel = _check_times(t)
+    t_rel = _check_times(t, twin.system.n)
     rtol = _check_rtol(rtol, twin.scene)
     u, is_voltage = electrode_command(twin, voltage, activation)
     dsys, level, y0, raw, final, opts = _run(twin, t_rel, u, is_voltage, rtol)
     ok, status, message = _status(raw, level, dsys)
-    traj = trajectory(twin, dsys, raw, u, level, ok, status, message, opts)
+    traj = trajectory(twin, dsys, raw, u, level, ok, status, message, opts,
+                      start_energy=_start_energy(twin, dsys, y0, level))
     new = None
     if len(raw.t):
         new = _state_of(twin, dsys, final, u, is_voltage, raw.steps, raw.newton_iterations,
@@ -377,18 +440,16 @@ def _held(twin, voltage, activation, rtol) -> '_Hold | None':
     hold = _HOLDS.get(twin)
     if hold is None or hold.system is not twin.system or hold.scene is not twin.scene:
         return None
-    kind, given = (('voltage', voltage) if activation is None and voltage is not None
-                   else ('activation', activation) if voltage is None else (None, None))
+    if (activation is None) == (voltage is None):
+        return None                         # electrode_command names the problem
+    kind, given = ('voltage', voltage) if voltage is not None else ('activation', activation)
     if kind != hold.kind or (rtol is not None and rtol != hold.rtol) or (
             rtol is None and hold.rtol != twin.scene.dynamics_rtol):
         return None
-    if isinstance(given, np.ndarray):
-        if given.shape != hold.given.shape or not np.array_equal(given, hold.given):
-            return None
-    elif given is None or len(given) != len(hold.given) or any(
-            float(x) != y for x, y in zip(given, hold.given)):
-        return None
-    return hold
+    # the one check of a command's values (a fresh command meets it in electrode_command):
+    # text, None, a wrong length or NaN are a CommandError here too, never float()'s error
+    values = as_command(given, twin.scene.n, kind)
+    return hold if np.array_equal(values, hold.given) else None
 
 
 def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None = None):
@@ -405,10 +466,7 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
     ``simulate`` interpolates its outputs, and the next call goes on from that step's
     end (or, when its end is still inside the step, is interpolated in it at once). So
     a chain of calls takes the steps one ``simulate`` over the same time would take."""
-    if isinstance(dt, (float, int)) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0:
-        t_rel = np.array([float(dt)])
-    else:
-        t_rel = _check_times([dt])
+    t_rel = np.array([_check_dt(dt)])
     hold = _held(twin, voltage, activation, rtol)
     if hold is None:
         rtol = _check_rtol(rtol, twin.scene)
@@ -420,7 +478,8 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
         C0 = dsys.capacitance(y0.q)           # the charge target integrate() used
         hold = _Hold(system=twin.system, scene=twin.scene,
                      kind='voltage' if is_voltage else 'activation',
-                     given=np.array(given, dtype=float).reshape(-1), rtol=rtol, u=u,
+                     given=as_command(given, twin.scene.n, 'voltage' if is_voltage
+                                      else 'activation'), rtol=rtol, u=u,
                      is_voltage=is_voltage, dsys=dsys, level=level,
                      code=_level_code(level, dsys), options=opts, memory=memory,
                      charge_tol=opts.rtol * C0 * max(
@@ -486,9 +545,19 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
                                       message=message)), False
 
 
+def _start_energy(twin, dsys: DynamicSystem, y0: DynState, level: str) -> float:
+    """kinetic + V + W [J] at the start of a call, before the command's step (the
+    activations of the last command): what :attr:`Trajectory.energy_residual` is
+    measured from (kinetic counted at the inertial level only, as the Trajectory does)."""
+    a_old = dsys.activation(dsys.de_voltage(y0.q, y0.Q, _old_command(twin, dsys, y0)))
+    kin = dsys.kinetic(y0.v) if level == 'inertial' else 0.0
+    return kin + dsys.potential(y0.q, a_old, y0.e)
+
+
 def trajectory(twin, dsys: DynamicSystem, raw, u: np.ndarray, level: str, ok: bool,
-               status: Status, message: str, opts) -> Trajectory:
-    """The Trajectory of raw integrator output (derived quantities per output time)."""
+               status: Status, message: str, opts, start_energy: float = 0.0) -> Trajectory:
+    """The Trajectory of raw integrator output (derived quantities per output time);
+    start_energy [J]: :func:`_start_energy` of the call (for the energy residual)."""
     K, N = len(raw.t), dsys.N
     q = raw.q
     base = np.arange(N) * BLOCK
@@ -506,7 +575,8 @@ def trajectory(twin, dsys: DynamicSystem, raw, u: np.ndarray, level: str, ok: bo
         t=raw.t, q=q, G=G, theta=wrap_angle(theta), stroke=stroke, velocity=raw.v,
         voltage=v_de, command=u.copy(), charge=charge, capacitance=C, current=current,
         activation=a, internal=raw.e, kinetic=kin, potential=pot, dissipated=raw.dissipated,
-        work=raw.work, ok=ok, status=status, message=message, level=level,
+        work=raw.work, energy_residual=kin + pot + raw.dissipated - raw.work - start_energy,
+        ok=ok, status=status, message=message, level=level,
         event_time=None if ok else raw.event_time,
         event_taxel=raw.event_taxel + 1 if raw.event_taxel >= 0 else None, rtol=opts.rtol,
         stroke_scale=opts.stroke_scale, steps=raw.steps, rejected=raw.rejected,
@@ -521,16 +591,53 @@ def _state_terms(twin, dsys: DynamicSystem):
     return y, a, u
 
 
+# A coordinate whose own frequency^2 K_ii / M_ii is more than 1 / MASSLESS_RATIO times
+# the lowest coordinate's is condensed out of modes() as massless. eigh(K, M) loses the
+# low eigenvalues to the rounding of the highest (absolute error ~eps lambda_max):
+# spacer_inertia 1e-30 kg m^2 (K_ii / M_ii ~ 1e29 s^-2) returned twelve equal negative
+# 'frequencies' (-2.6e5 Hz, "unstable") at a verified minimum (measured). At a ratio of
+# 1 / 1.5e-8 the rounding costs the lowest mode ~1e-8 relative, and the condensation
+# (Guyan) about as much (its error goes as the ratio of the squared frequencies).
+# A ratio of masses would not do: a rotation's M_ii [kg m^2] is small by its units.
+MASSLESS_RATIO = 1.5e-8
+
+
+def _resolved(k: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """(n,) bool: the coordinates modes() keeps, M_ii > 0 and K_ii / M_ii [s^-2] at most
+    1 / MASSLESS_RATIO times the lowest positive one; k (n,) the diagonal of K."""
+    w2 = np.full(M.shape, np.inf)
+    np.divide(k, M, out=w2, where=M > 0)
+    positive = w2[(M > 0) & (w2 > 0)]
+    cut = positive.min() / MASSLESS_RATIO if positive.size else np.inf
+    return (M > 0) & (w2 <= cut)
+
+
+def _check_count(count) -> int | None:
+    """modes()' count as an int >= 1 (None: all); CommandError otherwise."""
+    if count is None:
+        return None
+    if isinstance(count, (bool, np.bool_)) or not isinstance(count, numbers.Integral) or (
+            count < 1):
+        raise CommandError(f'modes count={shown(count)} must be a whole number >= 1 '
+                           '(or None for all)')
+    return int(count)
+
+
 def modes(twin, count: int | None = None) -> Modes:
     """K phi = omega^2 M phi at the twin's state (K of V + W, e held). count: the lowest
     ``count`` modes (default all). Massless coordinates are condensed out (Guyan: exact
-    for the remaining modes)."""
+    for the remaining modes), and so are those far too light for their stiffness to be
+    resolved next to the others (their modes are lost; see MASSLESS_RATIO)."""
     from scipy.linalg import eigh
+    count = _check_count(count)
     dsys = dynamic_system(twin.system)
+    M = dsys.mass
+    if not np.any(M > 0):
+        raise SceneError('modes need a lumped mass > 0: every one is 0 (de_mass, '
+                         'silicone_mass, spacer_mass, spacer_inertia), so there is no mode')
     y, a, _ = _state_terms(twin, dsys)
     K = dsys.stiffness(y.q, a, y.e)
-    M = dsys.mass
-    heavy = M > 0
+    heavy = _resolved(np.diag(K), M)
     if not np.all(heavy):
         Kmm = K[np.ix_(heavy, heavy)]
         Km0 = K[np.ix_(heavy, ~heavy)]
@@ -601,6 +708,7 @@ def linearize(twin):
     out = np.zeros((N, n))
     out[np.arange(N), dsys.stroke_index] = 1.0
     level = level_of(twin, _check_rtol(None, s))
+    _level_code(level, dsys)        # inertial needs every mass > 0 (1 / M), as simulate does
     if level == 'quasi_static':
         # q = -Kt^-1 (Fe e + FQ Q + Bu_q u): eliminate q.
         Ki = np.linalg.inv(Kt)

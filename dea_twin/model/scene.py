@@ -188,7 +188,9 @@ KEYS: tuple[Key, ...] = (
         note='a heartbeat at most every 100 s and at least every millisecond'),
     Key('dynamics_rtol', 1.0e-4, GLOBAL, 'positive', '',
         'relative error target of the time integration on the strokes', live=True,
-        bounds=(1e-12, 1.0)),
+        bounds=(1e-9, 1.0),
+        note="below 1e-9 the target is under the stepper's rounding: measured in "
+             'docs/DYNAMICS.md'),
     Key('time_step', 0.001, GLOBAL, 'positive', 's',
         'the node advances the twin by this much simulated time per step (dynamics not static)',
         live=True, bounds=(1e-9, 1e3)),
@@ -197,6 +199,12 @@ KEYS: tuple[Key, ...] = (
         live=True, bounds=(1e-9, 1e6)),
     Key('publish_clock', False, GLOBAL, 'flag', '',
         'the node publishes /clock from its simulated time (a clock source, as Gazebo is)'),
+    Key('lockstep', False, GLOBAL, 'flag', '',
+        'a twin in time advances exactly one time_step per command message and then '
+        'publishes that step (the controller drives simulated time; no step timer)'),
+    Key('view_rate', 30.0, GLOBAL, 'positive', 'Hz',
+        'rate of the view outputs (~/spacer_poses, ~/markers, the Foxglove scene)',
+        bounds=(0.01, 1000.0), note='at most every 100 s and at least every millisecond'),
     Key('command_interface', 'voltage', GLOBAL, 'choice', '',
         "the field of a JointState command on ~/taxel_commands that carries the command: "
         "'voltage' reads effort [V], 'activation' reads position [0, 1]; the other fields "
@@ -204,6 +212,8 @@ KEYS: tuple[Key, ...] = (
         live=True, choices=('voltage', 'activation')),
 )
 KEY_BY_NAME: Mapping[str, Key] = MappingProxyType({k.name: k for k in KEYS})
+# Key rules whose values are not on a line: never interpolated between two scenes.
+DISCRETE_RULES = frozenset({'count', 'flag', 'choice'})
 
 
 MAX_SHOWN = 200     # characters of a value quoted in an error message, at most
@@ -212,6 +222,10 @@ MAX_SHOWN = 200     # characters of a value quoted in an error message, at most
 def shown(value: Any, limit: int = MAX_SHOWN) -> str:
     """``repr(value)`` for a message: a long list shows its first entries, and the text
     is cut at ``limit`` characters, saying how long it was."""
+    if isinstance(value, int) and not isinstance(value, bool) and (
+            value.bit_length() > _INT_SHOWN_BITS):
+        # repr() of an int beyond the int-string limit raises ValueError
+        return f'an integer of {_decimal_digits(value)} digits'
     if isinstance(value, (list, tuple)) and len(value) > 8:
         head = ', '.join(shown(v, 40) for v in value[:8])
         text = f'[{head}, ...] ({len(value)} entries)'
@@ -224,10 +238,18 @@ def shown(value: Any, limit: int = MAX_SHOWN) -> str:
     return text
 
 
+_INT_SHOWN_BITS = 3 * MAX_SHOWN    # an int of more than ~180 digits is shown by its size
 _REPR = reprlib.Repr()
 _REPR.maxstring = _REPR.maxother = MAX_SHOWN
 _REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = 8
 _REPR.maxlevel = 3
+
+
+def _decimal_digits(value: int) -> int:
+    """The decimal digits of |value| without converting it to text (bounded time)."""
+    v = abs(value)
+    low = int((v.bit_length() - 1) * math.log10(2)) + 1 if v else 1   # digits - 1 or digits
+    return low + 1 if v >= 10 ** low else low
 
 
 def _g(x: float) -> str:
@@ -378,6 +400,8 @@ class Scene:
     time_step: float
     real_time_factor: float
     publish_clock: bool
+    lockstep: bool
+    view_rate: float
     command_interface: str
     params: Mapping[str, Any] = field(repr=False, compare=False)
     source: str | None = field(default=None, compare=False)
@@ -440,6 +464,7 @@ class Scene:
 # files.
 MAX_FILE_BYTES = 1 << 20    # a scene is a few kB; a list for N = 100 000 taxels fits
 MAX_DEPTH = 32              # nested mappings and lists (a scene needs 6)
+MAX_INT_DIGITS = 4300       # Python's default int-string limit (sys.int_info)
 
 _BaseLoader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)   # libyaml when there
 
@@ -491,6 +516,34 @@ class _Loader(_BaseLoader):
                                f'{lines[key]})')
             out[key], lines[key] = self.construct_object(value_node, deep=deep), line
         return out
+
+    def construct_yaml_int(self, node: yaml.ScalarNode) -> int | str:
+        """An integer as rcl_yaml_param_parser reads one, in bounded time.
+
+        YAML 1.1 base 60 ('1:40' -> 100) is text, as rcl reads it (strtol and strtod
+        both stop at ':', so rcl's value is the string '1:40'; a number key then
+        refuses it as not a number). More than MAX_INT_DIGITS digits is refused here,
+        naming the line: Python's int-string limit (4300 digits) would raise a
+        ValueError, and such a value is beyond every bound of a scene key anyway.
+        """
+        text = self.construct_scalar(node)
+        if ':' in text:
+            return text
+        body = text.lstrip('+-').replace('_', '')
+        digits = len(body[2:] if body[:2] in ('0x', '0b') else body)
+        if digits > MAX_INT_DIGITS:
+            raise _Refused(f'an integer of {digits} digits at line {node.start_mark.line + 1} '
+                           f'is longer than {MAX_INT_DIGITS} digits')
+        return super().construct_yaml_int(node)
+
+    def construct_yaml_float(self, node: yaml.ScalarNode) -> float | str:
+        """A float; YAML 1.1 base 60 ('1:30.5') is text, as rcl reads it (see above)."""
+        text = self.construct_scalar(node)
+        return text if ':' in text else super().construct_yaml_float(node)
+
+
+_Loader.add_constructor('tag:yaml.org,2002:int', _Loader.construct_yaml_int)
+_Loader.add_constructor('tag:yaml.org,2002:float', _Loader.construct_yaml_float)
 
 
 _Loader.add_implicit_resolver(

@@ -18,17 +18,20 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 import dataclasses
+import math
+import numbers
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
 import numpy as np
 
-from .activation import activation_command, effective_de_stiffness, voltage_command
-from .errors import CommandError, EquilibriumError
+from .activation import (activation_command, as_command, effective_de_stiffness,
+                         voltage_command)
+from .errors import CommandError, EquilibriumError, SceneError
 from .geometry import BLOCK, Q_GY, Q_TH, Geometry, Points
 from .kernels import largest_move
-from .scene import Scene
+from .scene import DISCRETE_RULES, KEY_BY_NAME, Scene, shown
 from .sensing import capacitance
 from .solver import SolveResult
 from .static import SolveOptions, StaticSolver
@@ -204,6 +207,10 @@ class Twin:
     def __init__(self, scene: Scene, *, max_step: float = 0.25):
         if not isinstance(scene, Scene):
             raise TypeError(f'scene must be a dea_twin.Scene, got {type(scene).__name__}')
+        if isinstance(max_step, (bool, np.bool_)) or not isinstance(max_step, numbers.Real) or (
+                not (math.isfinite(max_step) and max_step > 0)):
+            raise SceneError(f'Twin max_step={shown(max_step)} must be a finite number > 0 '
+                             '(the initial trust radius, in units of l_DE0)')
         self.solver = StaticSolver()
         self._set_scene(scene, max_step)
         self.reference = self._solve_reference(None)
@@ -395,12 +402,27 @@ class Twin:
         'reduced' and 'auto' can return a verified (``ok``) state.
         """
         system = system or self.system
-        a = np.asarray(activation, dtype=float)
+        a = as_command(activation, system.scene.n, 'activation')
+        q0 = self._check_q(q0, system)
         reference = getattr(self, 'reference', None)
         result = self.solver.solve_command(system, a, voltage, q0, options or self.options,
                                            reference_q=None if reference is None or system
                                            is not self.system else reference.q)
         return self._state(result, a, voltage, system, reference)
+
+    @staticmethod
+    def _check_q(q0, system: System) -> np.ndarray:
+        """q0 as a finite float array of the system's n coordinates; CommandError otherwise
+        (a short q0 was solved as given, and a NaN one searched for seconds)."""
+        try:
+            q = np.asarray(q0, dtype=float)
+        except (TypeError, ValueError):
+            raise CommandError(f'q0 {shown(q0)} is not a list of numbers') from None
+        if q.shape != (system.n,):
+            raise CommandError(f'q0 has shape {q.shape}, the scene has {system.n} coordinates')
+        if not np.all(np.isfinite(q)):
+            raise CommandError('q0 is not finite')
+        return q
 
     def reset(self) -> State:
         """Back to the reference state (c): at rest, relaxed, uncharged, at the current
@@ -459,10 +481,13 @@ class Twin:
 
     def _scene_path(self, old: Scene, overrides: dict, a: np.ndarray, v):
         """path(t, q) for _adopt: the command solved on the scene a fraction t of the
-        way from ``old`` to the current one (numeric keys interpolated linearly)."""
+        way from ``old`` to the current one (continuous keys interpolated linearly; a
+        whole-number, true/false or word key such as max_iterations takes its new value
+        at once, as a value between two counts is not one)."""
         def value_at(key, t):
             start, end = np.asarray(getattr(old, key)), np.asarray(getattr(self.scene, key))
-            if start.dtype.kind not in 'fi' or start.shape != end.shape:
+            if (KEY_BY_NAME[key].rule in DISCRETE_RULES or start.dtype.kind not in 'fi'
+                    or start.shape != end.shape):
                 return overrides[key]
             mid = start + t * (end - start)
             return mid.tolist() if mid.ndim else float(mid)

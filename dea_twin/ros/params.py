@@ -33,9 +33,11 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
 from ..model.errors import ArgumentError, SceneError
+from ..model.response import check_dynamics
 from ..model.scene import (GLOBAL, JUNCTION, KEY_BY_NAME, NODE_NAME, TAXEL, Key, Scene,
                            block_pattern, check_key_name, full_node_name, parse_value,
                            read_params_file, rule_text, shown, shown_text)
+from .timing import step_period
 
 
 def descriptor(key: Key) -> ParameterDescriptor:
@@ -65,6 +67,24 @@ def descriptor(key: Key) -> ParameterDescriptor:
             d.floating_point_range = [FloatingPointRange(from_value=float(lo),
                                                          to_value=float(hi), step=0.0)]
     return d
+
+
+def check_node_scene(scene: Scene, use_sim_time: bool) -> None:
+    """The twin node's own rules on a validated scene (SceneError, one line), beyond the
+    scene keys' bounds; one function for the node's start-up and for every live
+    parameter change, so the node never accepts at run time what it refuses at start:
+
+    - the step timer can be made (time_step / real_time_factor, :func:`timing.step_period`);
+    - publish_clock excludes use_sim_time (the twin would wait for its own clock);
+    - the dynamics level can step the scene (:func:`dea_twin.model.response.check_dynamics`:
+      'inertial' with a lumped mass of 0 made every step fail).
+    Pure: builds nothing, changes nothing.
+    """
+    step_period(scene.time_step, scene.real_time_factor)
+    if scene.publish_clock and use_sim_time:
+        raise SceneError('publish_clock and use_sim_time exclude each other: the twin '
+                         'would wait for the clock it publishes')
+    check_dynamics(scene)
 
 
 def to_scene_value(value: Any) -> Any:
