@@ -405,3 +405,42 @@ def test_the_live_node_refuses_what_its_start_up_refuses():
     assert lines[3] == '1 ', lines
     de_mass, use_sim_time = lines[4].split()
     assert float(de_mass) > 0 and use_sim_time == 'False', lines   # neither change taken
+
+
+@pytest.mark.parametrize('kwargs, needle', [
+    (dict(spec=3), 'must be text'),
+    (dict(start='0'), 'two different finite numbers'),
+    (dict(stop=float('nan')), 'two different finite numbers'),
+    (dict(start=True), 'two different finite numbers'),
+    (dict(step=0.0), 'step'),
+    (dict(step=float('nan')), 'step'),
+    (dict(max_points=0), 'max_points'),
+    (dict(max_points=True), 'max_points'),
+    (dict(base_activation='x'), 'base_activation'),
+    (dict(base_activation=[0, 0]), 'base_activation'),
+])
+def test_trace_arguments_are_checked_before_any_solve(kwargs, needle):
+    from dea_twin.model.continuation import trace
+    from dea_twin.model.scene import Scene
+    args = dict(spec='voltage:1', start=0.0, stop=1000.0)
+    args.update({k: v for k, v in kwargs.items() if k in args})
+    extra = {k: v for k, v in kwargs.items() if k not in args}
+    with pytest.raises(SceneError, match=needle):
+        trace(Scene.from_params(), args['spec'], args['start'], args['stop'], **extra)
+
+
+def test_an_output_that_is_not_a_regular_file_is_refused_and_left(tmp_path):
+    import os
+    import subprocess
+    import sys
+    fifo = tmp_path / 'out.csv'
+    os.mkfifo(fifo)
+    data = tmp_path / 'd.csv'
+    data.write_text('voltage_1,voltage_2,voltage_3,stroke_1,stroke_2,stroke_3\n'
+                    + '0,0,0,0,0,0\n1000,0,0,1e-7,0,0\n2000,0,0,4e-7,0,0\n')
+    out = subprocess.run([sys.executable, '-m', 'dea_twin.cli', 'fit', SCENE,
+                          str(data), '--free', 'de_stiffness', '--sigma', 'stroke=1e-7', '-o',
+                          str(fifo), '--report', str(tmp_path / 'r.json')],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and 'not a regular file' in out.stderr, out.stderr
+    assert os.path.exists(fifo) and not os.path.isfile(fifo)

@@ -13,6 +13,7 @@ import os
 import sys
 
 from ..model.errors import DeaTwinError
+from .common import quiet_numerics
 
 # name -> (module under dea_twin.cli, one-line help)
 COMMANDS = {
@@ -114,7 +115,7 @@ def _main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     args.ros_args = ros_args
     try:
-        return int(module.run(args) or 0)
+        return int(quiet_numerics(module.run)(args) or 0)
     except DeaTwinError as e:
         text = str(e).replace('\r', '\\r').replace('\n', '\\n')     # one line, always
         print(f'dea-twin {args.command}: error: {text}', file=sys.stderr)

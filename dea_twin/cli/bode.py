@@ -13,8 +13,7 @@ import numpy as np
 
 from ..model.errors import CommandError
 from ..model.twin import Twin
-from .common import (add_scene_arguments, output_dir, parse_list, quiet_numerics,
-                     replacing, scene_from_args)
+from .common import (add_scene_arguments, output_dir, parse_list, replacing, scene_from_args)
 
 SETTLE = 0.3            # [s] simulated per checked frequency, at least (the transient's decay)
 PER_CYCLE = 40          # held samples per cycle of a checked sine
@@ -89,7 +88,6 @@ def simulated_gain(twin: Twin, taxel: int, u0: np.ndarray, f: float, amplitude: 
     return complex(a, b) / amplitude       # y = Im{G e^{i w t}} amp = amp (Re G sin + Im G cos)
 
 
-@quiet_numerics
 def run(args: argparse.Namespace) -> int:
     scene = scene_from_args(args)
     N = scene.n

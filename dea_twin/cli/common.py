@@ -74,11 +74,22 @@ def output_dir(path: str) -> str:
     return path
 
 
+def check_replaceable(*paths: str) -> None:
+    """OutputError for an output that exists and is not a regular file (a directory, FIFO,
+    device or symlink): never replaced. A command calls it before its work too."""
+    for p in paths:
+        if os.path.lexists(p) and not (os.path.isfile(p) and not os.path.islink(p)):
+            raise OutputError(f'cannot write {shown(p)}: it exists and is not a regular file')
+
+
 @contextlib.contextmanager
 def replacing(*paths: str) -> Iterator[list[str]]:
     """Temporary names for ``paths`` (same folder, same extension), each moved over its
     path only when all were written: a failed or interrupted run leaves the earlier
-    outputs as they were and no partial file under an output's name."""
+    outputs as they were and no partial file under an output's name. An output that
+    exists and is not a regular file (a directory, FIFO, device or symlink) is refused
+    before anything is written."""
+    check_replaceable(*paths)
     tmps = [os.path.join(os.path.dirname(p), f'.{os.path.basename(p)}.{os.getpid()}.tmp'
                          f'{os.path.splitext(p)[1]}') for p in paths]
     try:

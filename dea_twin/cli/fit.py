@@ -18,7 +18,7 @@ from ..calibration import CalibrationError, read_csv
 from ..calibration.fit import fit
 from ..calibration.scene_file import scene_yaml
 from ..model.scene import shown
-from .common import add_scene_arguments, quiet_numerics, replacing, scene_from_args
+from .common import add_scene_arguments, check_replaceable, replacing, scene_from_args
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -49,12 +49,12 @@ def parse_sigma(text: str) -> dict[str, float]:
     return out
 
 
-@quiet_numerics
 def run(args: argparse.Namespace) -> int:
+    paths = [args.output, args.report] + ([args.plot] if args.plot else [])
+    check_replaceable(*paths)                     # before the fit, not after it
     scene = scene_from_args(args)
     data = read_csv(args.data)
     result = fit(scene, data, args.free, parse_sigma(args.sigma))
-    paths = [args.output, args.report] + ([args.plot] if args.plot else [])
     with replacing(*paths) as tmps:
         with open(tmps[0], 'w') as f:
             f.write(scene_yaml(result.scene, f'fitted by dea-twin fit to {args.data}'))

@@ -9,8 +9,7 @@ import os
 import numpy as np
 
 from ..model.twin import Twin
-from .common import (add_scene_arguments, output_dir, parse_list, quiet_numerics,
-                     replacing, scene_from_args)
+from .common import (add_scene_arguments, output_dir, parse_list, replacing, scene_from_args)
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -57,7 +56,6 @@ def plot_shapes(path: str, twin, modes, count: int = 6) -> None:
     plt.close(fig)
 
 
-@quiet_numerics
 def run(args: argparse.Namespace) -> int:
     twin = Twin(scene_from_args(args))
     if args.voltage is not None:

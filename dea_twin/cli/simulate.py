@@ -13,8 +13,7 @@ import numpy as np
 from ..model.errors import CommandError
 from ..model.response import check_output_count
 from ..model.twin import Twin
-from .common import (add_scene_arguments, output_dir, parse_list, quiet_numerics,
-                     replacing, scene_from_args)
+from .common import (add_scene_arguments, output_dir, parse_list, replacing, scene_from_args)
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -76,7 +75,6 @@ def plot(path: str, traj, title: str) -> None:
     plt.close(fig)
 
 
-@quiet_numerics
 def run(args: argparse.Namespace) -> int:
     if not (args.duration > 0 and np.isfinite(args.duration)):
         raise CommandError(f'--duration {args.duration!r}: must be a finite number > 0')

@@ -7,7 +7,7 @@ import json
 import sys
 
 from ..model.twin import State, Twin
-from .common import add_scene_arguments, parse_list, quiet_numerics, scene_from_args
+from .common import add_scene_arguments, parse_list, scene_from_args
 
 
 def add_parser(p: argparse.ArgumentParser) -> None:
@@ -45,7 +45,6 @@ def format_table(state: State, title: str) -> str:
     return '\n'.join(lines)
 
 
-@quiet_numerics
 def run(args: argparse.Namespace) -> int:
     scene = scene_from_args(args)
     twin = Twin(scene)

@@ -12,8 +12,7 @@ from ..model.continuation import trace
 from ..model.errors import ArgumentError
 from ..model.scene import shown
 from ..plots import plot_branch
-from .common import (add_scene_arguments, output_dir, parse_list, quiet_numerics,
-                     replacing, scene_from_args)
+from .common import (add_scene_arguments, output_dir, parse_list, replacing, scene_from_args)
 
 STEP = (1e-6, 1.0)          # arclength step; the whole range is about unit arclength
 MAX_POINTS = (2, 10_000)    # points of one trace (a point is a few Newton solves)
@@ -55,7 +54,6 @@ def check_arguments(args: argparse.Namespace) -> None:
                                     f'+/-{COMMAND_RANGE:g}')
 
 
-@quiet_numerics
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
     scene = scene_from_args(args)

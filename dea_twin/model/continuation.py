@@ -24,6 +24,8 @@ Dense linear algebra: tracing is an analysis tool for moderate N (n <= ~2000).
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -33,7 +35,7 @@ from .activation import effective_de_stiffness
 from .energy import Energy, band_to_dense
 from .errors import EquilibriumError, PullInError, SceneError
 from .geometry import Geometry
-from .scene import GLOBAL, KEY_BY_NAME, Scene
+from .scene import GLOBAL, KEY_BY_NAME, Scene, shown
 from .solver import Scaling
 from .twin import Twin
 
@@ -123,6 +125,31 @@ def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None
     return Parameter(spec, scene_energy, scene_at, lambda lam: base)
 
 
+def _real(x: object) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
+
+
+def _check_arguments(scene: Scene, spec: object, start: object, stop: object, step: object,
+                     max_points: object, base_activation: object) -> None:
+    """SceneError naming the first bad argument of :func:`trace`, before any solve."""
+    if not isinstance(spec, str):
+        raise SceneError(f'trace parameter {shown(spec)} must be text, e.g. \'voltage:2\'')
+    if not (_real(start) and _real(stop)) or not (math.isfinite(start) and math.isfinite(stop)) \
+            or start == stop:
+        raise SceneError(f'trace range {shown(start)} .. {shown(stop)} must be two different '
+                         'finite numbers')
+    if not _real(step) or not (math.isfinite(step) and step > 0):
+        raise SceneError(f'trace step {shown(step)} must be a finite number > 0')
+    if isinstance(max_points, (bool, np.bool_)) or not isinstance(max_points, numbers.Integral) \
+            or max_points < 2:
+        raise SceneError(f'trace max_points {shown(max_points)} must be a whole number >= 2')
+    if base_activation is not None:
+        a = np.asarray(base_activation)
+        if a.shape != (scene.n,) or a.dtype.kind not in 'fiu' or not np.all(np.isfinite(a)):
+            raise SceneError(f'trace base_activation {shown(base_activation)} must be {scene.n} '
+                             'finite numbers')
+
+
 def trace(scene: Scene, spec: str, start: float, stop: float, *,
           base_activation: np.ndarray | None = None, step: float = 0.02,
           max_points: int = 400, q0: np.ndarray | None = None) -> Branch:
@@ -132,8 +159,7 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
     then the base command warm-started), or a given ``q0``. Raises SceneError on a bad
     parameter, EquilibriumError when the start is not a verified minimum.
     """
-    if not (np.isfinite(start) and np.isfinite(stop)) or start == stop:
-        raise SceneError(f'trace range {start!r} .. {stop!r} must be two different numbers')
+    _check_arguments(scene, spec, start, stop, step, max_points, base_activation)
     par = parameter(scene, spec, base_activation)
     span = stop - start                       # mu = (lam - start) / span runs 0 -> 1
     if q0 is None:

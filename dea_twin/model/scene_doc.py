@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .scene import (GLOBAL, JUNCTION, KEYS, MAX_DEPTH, MAX_FILE_BYTES, MAX_SHOWN, NODE_NAME,
-                    TAXEL, rule_text)
+from .scene import (GLOBAL, JUNCTION, KEYS, MAX_DEPTH, MAX_FILE_BYTES, MAX_INT_DIGITS,
+                    MAX_SHOWN, NODE_NAME, TAXEL, rule_text)
 
 _SHAPE = {GLOBAL: 'one value', TAXEL: 'per taxel (N)', JUNCTION: 'per junction (N - 1)'}
 
@@ -37,6 +37,10 @@ def markdown() -> str:
         '- no anchors or aliases (`&a`, `*a`), no merge keys (`<<`), no duplicate keys, '
         'every key text (an integer or null key is refused, naming it);',
         f'- at most {MAX_DEPTH} levels of nested mappings and lists;',
+        f'- an integer of more than {MAX_INT_DIGITS} digits is refused, naming its line '
+        "(Python's int-string limit);",
+        '- YAML 1.1 base-60 values (`1:40`) are text, as rcl_yaml_param_parser reads them (a '
+        'number key then refuses them as not a number);',
         f'- an error message quotes at most {MAX_SHOWN} characters of a value (then its '
         'length), a long list its first entries (then its length).',
         '',

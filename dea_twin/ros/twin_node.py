@@ -56,7 +56,7 @@ from ..model.scene import KEY_BY_NAME, KEYS, NODE_NAME, Scene
 from ..model import warmup
 from ..model.twin import State, Twin
 from . import convert
-from .params import descriptor, node_arguments, to_scene_value
+from .params import check_node_scene, descriptor, node_arguments, to_scene_value
 from .timing import BEHIND, Hold, Pace, RateMeter, step_period
 from .topics import CLOCK_QOS, CLOCK_TOPIC, RESET_SERVICE, TOPIC_BY_NAME
 
@@ -124,7 +124,6 @@ class TwinNode(Node):
 
         scene = self._declare_scene()
         period = heartbeat_period(scene.publish_rate)
-        from .params import check_node_scene        # SceneError before any work
         check_node_scene(scene, bool(self.get_parameter('use_sim_time').value))
         self._twin = Twin(scene)
         # Every compiled path a parameter can switch to (fidelity and dynamics levels,
@@ -211,7 +210,6 @@ class TwinNode(Node):
         return Scene.from_params(values)
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        from .params import check_node_scene
         changes = {p.name: to_scene_value(p.value) for p in params if p.name in KEY_BY_NAME}
         sim_time = [bool(p.value) for p in params if p.name == 'use_sim_time']
         if not changes and not sim_time:
