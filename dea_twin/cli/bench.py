@@ -36,20 +36,90 @@ def _fmt(x: float, unit: str = '') -> str:
     return 'n/a' if x is None or x != x else f'{x:.3g}{unit}'
 
 
-def latency(rounds: int) -> dict | None:
-    """Run dea_twin.ros.latency in a child process on loopback DDS, a domain in 100..140."""
+def latency(rounds: int, all_outputs: bool = False) -> dict | None:
+    """Run dea_twin.ros.latency in a child process on loopback DDS, a domain in 100..140;
+    all_outputs: every output topic of the twin subscribed too (issue 19's second set-up)."""
     from ..ros.env import own_domain
     domain = own_domain(first=100, count=41)
     try:
         out = subprocess.run([sys.executable, '-m', 'dea_twin.ros.latency', '--rounds',
-                              str(rounds), '--domain', str(domain), '--json'],
-                             capture_output=True, text=True, timeout=60 + rounds * 0.1)
+                              str(rounds), '--domain', str(domain), '--json']
+                             + (['--all-outputs'] if all_outputs else []),
+                             capture_output=True, text=True, timeout=240 + rounds * 0.1)
     except subprocess.TimeoutExpired:
         return None
     if out.returncode != 0:
         print(out.stderr[-2000:], file=sys.stderr)
         return None
     return json.loads(out.stdout)
+
+
+def controller_loop(steps: int, seconds: float) -> dict | None:
+    """dea_twin.ros.loop (a 1 kHz loop in lockstep and in real time) in a child process."""
+    from ..ros.env import own_domain
+    domain = own_domain(first=100, count=41)
+    try:
+        out = subprocess.run([sys.executable, '-m', 'dea_twin.ros.loop', '--steps', str(steps),
+                              '--seconds', str(seconds), '--domain', str(domain), '--json'],
+                             capture_output=True, text=True, timeout=600)
+    except subprocess.TimeoutExpired:
+        return None
+    if out.returncode != 0:
+        print(out.stderr[-2000:], file=sys.stderr)
+        return None
+    return json.loads(out.stdout)
+
+
+def _loop_targets(loop: dict | None) -> list[dict]:
+    if not loop:
+        return []
+    ls, rt = loop['lockstep'], loop['real_time']
+    return [{'target': 'lockstep: one state per command (1 kHz closed loop)',
+             'measured': f"{ls['states']} states for {ls['steps']} commands, "
+                         f"{ls['ms_per_step']:.3f} ms per step ({ls['real_time_factor']:.2f}x "
+                         'real time)',
+             'met': ls['states'] == ls['steps'] and ls['stamps_in_order']},
+            {'target': 'real time, time_step 1 ms: >= 95 % of the steps delivered, no stamp twice',
+             'measured': f"{100 * rt['delivered']:.1f} % of {rt['steps_spanned']:.0f} steps, "
+                         f"{rt['repeated']} repeated, largest gap {rt['max_gap_ms']:.1f} ms",
+             'met': rt['delivered'] >= 0.95 and rt['repeated'] == 0}]
+
+
+def _loop_markdown(loop: dict | None) -> str:
+    if not loop:
+        return ''
+    ls, rt = loop['lockstep'], loop['real_time']
+    return ('## A 1 kHz controller loop (issue 19; dea_twin/ros/loop.py)\n\n'
+            '`dea-twin run config/three_taxel_dynamic.yaml` (time_step 1 ms) against a client '
+            'over loopback DDS. Lockstep (`-p lockstep:=true -p publish_clock:=true`): the '
+            f"client answers every state with the next command: {ls['states']} states for "
+            f"{ls['steps']} commands, {ls['ms_per_step']:.3f} ms of wall time per step, "
+            f"{ls['real_time_factor']:.2f}x real time. Real time (real_time_factor 1): a 4 kV "
+            f"step, then {rt['seconds']:g} s of listening: {100 * rt['delivered']:.1f} % of the "
+            f"{rt['steps_spanned']:.0f} simulated steps arrived, {rt['repeated']} stamps "
+            f"repeated, the largest gap {rt['max_gap_ms']:.1f} ms.\n")
+
+
+LATENCY_TURNS = 2       # runs per set-up, taken in turns (strokes only, every output, ...)
+
+
+def latencies(rounds: int) -> dict | None:
+    """The two set-ups in interleaved runs of ``rounds // LATENCY_TURNS`` rounds each, so a
+    slow spell of the machine lands in both: {'runs': [record, ...], 'strokes' / 'all':
+    median over that set-up's runs of the twin / echo ratios of p50 and p99}."""
+    runs = []
+    for _ in range(LATENCY_TURNS):
+        for every in (False, True):
+            r = latency(max(rounds // LATENCY_TURNS, 10), every)
+            if r is None:
+                return None
+            runs.append(r)
+    out: dict = {'runs': runs}
+    for name, every in (('strokes', False), ('all', True)):
+        mine = [r['results'] for r in runs if r['all_outputs'] == every]
+        out[name] = {q: float(np.median([tw[q] / ec[q] for tw, ec in mine]))
+                     for q in ('p50_ms', 'p99_ms')}
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,8 +156,9 @@ def run(args: argparse.Namespace) -> int:
     # -- latency ------------------------------------------------------------------------
     lat = None
     if not args.no_latency:
-        lat = latency(args.latency_rounds or (100 if quick else 1000))
+        lat = latencies(args.latency_rounds or (100 if quick else 1000))
     report['latency'] = lat
+    report['loop'] = None if args.no_latency or quick else controller_loop(1000, 2.0)
 
     # -- study throughput (dea_twin/bench/study.py) ---------------------------------------
     study_md = ''
@@ -121,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
 
     # -- targets -------------------------------------------------------------------------
     nominal = summary[next(iter(summary))]
-    targets = _targets(nominal, rows, sl_u, lat)
+    targets = _targets(nominal, rows, sl_u, lat) + _loop_targets(report['loop'])
     targets += [t for t in [coldstart.update_target(report['coldstart']['update_parts_us'],
                                                     nominal)] if t]
     targets += coldstart.targets(report['coldstart']['cold'])
@@ -134,7 +205,8 @@ def run(args: argparse.Namespace) -> int:
     report['elapsed_s'] = time.perf_counter() - t_start
 
     text = (_markdown(report, wp_md, rows, sl_u, sl_s, lat, targets, quick) + cold_md + study_md
-            + dyn_md + fit_md + compile_md)
+            + dyn_md + fit_md + compile_md + ('\n' + _loop_markdown(report['loop'])
+                                              if report['loop'] else ''))
     with open(os.path.join(args.output, 'BENCHMARKS.md'), 'w') as f:
         f.write(text)
     if args.json:
@@ -203,15 +275,16 @@ def _targets(nominal, rows, slope_u, lat) -> list[dict]:
     out.append({'target': 'slope <= 1.1 (N >= 100)', 'measured': f'{slope_u:.2f}',
                 'met': bool(slope_u <= 1.1)})
     if lat:
-        tw, ec = lat['results'][0], lat['results'][1]
-        out.append({'target': 'node p50 <= 1.5x echo',
-                    'measured': f"{tw['p50_ms']:.3f} / {ec['p50_ms']:.3f} ms = "
-                                f"{tw['p50_ms'] / ec['p50_ms']:.2f}x",
-                    'met': tw['p50_ms'] <= 1.5 * ec['p50_ms']})
-        out.append({'target': 'node p99 <= 2x echo',
-                    'measured': f"{tw['p99_ms']:.3f} / {ec['p99_ms']:.3f} ms = "
-                                f"{tw['p99_ms'] / ec['p99_ms']:.2f}x",
-                    'met': tw['p99_ms'] <= 2 * ec['p99_ms']})
+        for name, what, limit in (('strokes', 'only ~/strokes subscribed', 1.5),
+                                  ('all', 'every output subscribed', 2.0)):
+            r = lat[name]
+            out.append({'target': f'node p50 <= {limit:g}x echo ({what})',
+                        'measured': f"{r['p50_ms']:.2f}x (median over {LATENCY_TURNS} "
+                                    'interleaved runs)',
+                        'met': r['p50_ms'] <= limit})
+        out.append({'target': 'node p99 <= 2x echo (only ~/strokes subscribed)',
+                    'measured': f"{lat['strokes']['p99_ms']:.2f}x",
+                    'met': lat['strokes']['p99_ms'] <= 2.0})
     return out
 
 
@@ -269,13 +342,20 @@ def _markdown(report, wp_md, rows, sl_u, sl_s, lat, targets, quick) -> str:
     s.append('## Node latency (command-to-state, loopback DDS)\n')
     if lat:
         s.append('`python -m dea_twin.ros.latency` (ping-pong, alternating the twin and a bare '
-                 'rclpy echo node with the same QoS, in the same run; domain '
-                 f"{lat['domain']}):\n")
-        s.append('| node | rounds | lost | p50 [ms] | p99 [ms] | mean [ms] | max [ms] |')
-        s.append('|---|---:|---:|---:|---:|---:|---:|')
-        for r in lat['results']:
-            s.append(f"| {r['name']} | {r['rounds']} | {r['lost']} | {r['p50_ms']:.3f} | "
-                     f"{r['p99_ms']:.3f} | {r['mean_ms']:.3f} | {r['max_ms']:.3f} |")
+                 'rclpy echo node with the same QoS, in the same run), in two set-ups taken in '
+                 'turns: only `~/strokes` subscribed, and every output of the twin subscribed '
+                 '(`--all-outputs`: a recorder, Foxglove and RViz together). Ratio: twin / '
+                 'echo of the same run.\n')
+        s.append('| set-up | node | rounds | lost | p50 [ms] | p99 [ms] | mean [ms] | max [ms] |')
+        s.append('|---|---|---:|---:|---:|---:|---:|---:|')
+        for run in lat['runs']:
+            setup = 'every output' if run['all_outputs'] else 'strokes only'
+            for r in run['results']:
+                s.append(f"| {setup} | {r['name']} | {r['rounds']} | {r['lost']} | "
+                         f"{r['p50_ms']:.3f} | {r['p99_ms']:.3f} | {r['mean_ms']:.3f} | "
+                         f"{r['max_ms']:.3f} |")
+        s.append(f"\np50 ratio, median over the runs: {lat['strokes']['p50_ms']:.2f}x (strokes "
+                 f"only), {lat['all']['p50_ms']:.2f}x (every output).")
     else:
         s.append('Not measured in this run (`--no-latency`, or the ROS processes failed).')
     s.append('')
