@@ -9,8 +9,6 @@ invariance (no gravity: only stiffness ratios shape the equilibrium) for the ver
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -129,19 +127,30 @@ def test_a_step_response_fit_recovers_the_damping():
         assert abs(r.estimates[name] - value) <= 3 * r.std_errors[name] + 1e-3 * value, r.estimates
 
 
-def _cli(tmp_path, *args, data=None):
-    env = {**os.environ, 'MPLBACKEND': 'Agg'}
-    return subprocess.run([sys.executable, '-m', 'dea_twin.cli', 'fit', SCENE,
-                           str(data or tmp_path / 'data.csv'), *args],
-                          capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+class Ran:
+    """What a `dea-twin fit` call gave: exit status, stdout, stderr."""
+
+    def __init__(self, returncode: int, stdout: str, stderr: str):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
 
 
-def test_the_cli_writes_a_scene_that_loads_and_a_report(tmp_path):
+def _cli(tmp_path, *args, data=None, capsys=None) -> Ran:
+    """`dea-twin fit SCENE DATA ARGS` in this process (the CLI's own main: its exit status
+    and its one-line errors, without a second interpreter's start-up per case)."""
+    from dea_twin.cli import main
+    capsys.readouterr()
+    code = main(['fit', SCENE, str(data or tmp_path / 'data.csv'), *args])
+    out = capsys.readouterr()
+    return Ran(code, out.out, out.err)
+
+
+def test_the_cli_writes_a_scene_that_loads_and_a_report(tmp_path, capsys):
     write_csv(tmp_path / 'data.csv',
               sweep(dea_twin.load_scene(SCENE, **TRUTH), np.random.default_rng(2), levels=6))
     out = _cli(tmp_path, '--set', 'bias_stiffness=2e4', '--free', 'de_stiffness:per_taxel',
                '--sigma', 'stroke=1e-7,capacitance=1e-14', '-o', str(tmp_path / 'fitted.yaml'),
-               '--report', str(tmp_path / 'report.json'), '--plot', str(tmp_path / 'fit.png'))
+               '--report', str(tmp_path / 'report.json'), '--plot', str(tmp_path / 'fit.png'),
+               capsys=capsys)
     assert out.returncode == 0, out.stderr
     report = json.loads((tmp_path / 'report.json').read_text())
     assert report['names'] == ['de_stiffness_1', 'de_stiffness_2', 'de_stiffness_3']
@@ -175,12 +184,12 @@ HOSTILE = {
 
 
 @pytest.mark.parametrize('case', sorted(HOSTILE))
-def test_hostile_data_gives_one_line_and_exit_2(tmp_path, case):
+def test_hostile_data_gives_one_line_and_exit_2(tmp_path, case, capsys):
     text, needle = HOSTILE[case]
     path = tmp_path / 'data.csv'
     (path.write_bytes if isinstance(text, bytes) else path.write_text)(text)
     out = _cli(tmp_path, '--free', 'de_stiffness', '--sigma', 'stroke=1e-7', '-o',
-               str(tmp_path / 'f.yaml'), '--report', str(tmp_path / 'r.json'))
+               str(tmp_path / 'f.yaml'), '--report', str(tmp_path / 'r.json'), capsys=capsys)
     assert out.returncode == 2, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and needle in out.stderr, out.stderr
     assert not (tmp_path / 'f.yaml').exists() and not (tmp_path / 'r.json').exists()
@@ -197,11 +206,11 @@ def test_hostile_data_gives_one_line_and_exit_2(tmp_path, case):
     ('de_stiffness', 'stroke', 'expected OUT=S'),
     ('de_stiffness', 'stroke=1e-7,capacitance=1e-14', 'has no capacitance columns'),
 ])
-def test_hostile_options_give_one_line_and_exit_2(tmp_path, free, sigma, needle):
+def test_hostile_options_give_one_line_and_exit_2(tmp_path, free, sigma, needle, capsys):
     write_csv(tmp_path / 'data.csv', FitData('voltage', np.zeros((4, 3)),
                                              {'stroke': np.zeros((4, 3))}))
     out = _cli(tmp_path, '--free', free, '--sigma', sigma, '-o', str(tmp_path / 'f.yaml'),
-               '--report', str(tmp_path / 'r.json'))
+               '--report', str(tmp_path / 'r.json'), capsys=capsys)
     assert out.returncode == 2 and needle in out.stderr, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
 

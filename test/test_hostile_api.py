@@ -409,9 +409,9 @@ def test_the_live_node_refuses_what_its_start_up_refuses():
 
 @pytest.mark.parametrize('kwargs, needle', [
     (dict(spec=3), 'must be text'),
-    (dict(start='0'), 'two different finite numbers'),
-    (dict(stop=float('nan')), 'two different finite numbers'),
-    (dict(start=True), 'two different finite numbers'),
+    (dict(start='0'), 'two different numbers'),
+    (dict(stop=float('nan')), 'two different numbers'),
+    (dict(start=True), 'two different numbers'),
     (dict(step=0.0), 'step'),
     (dict(step=float('nan')), 'step'),
     (dict(max_points=0), 'max_points'),

@@ -274,7 +274,7 @@ def test_sweep_that_cannot_write_keeps_the_earlier_outputs(capsys, fx, tmp_path)
     (tmp_path / 'bias_stiffness.csv').mkdir()          # the CSV cannot be replaced
     (tmp_path / 'bias_stiffness.png').write_bytes(b'earlier figure')
     code, err, seconds = cli(capsys, ['sweep', 'bias_stiffness', SCENE, '-o', str(tmp_path)])
-    assert_one_line(code, err, seconds, ['bias_stiffness.csv', 'Is a directory'])
+    assert_one_line(code, err, seconds, ['bias_stiffness.csv', 'is a directory'])
     # neither output replaced, no temporary file left behind
     assert sorted(os.listdir(tmp_path)) == ['bias_stiffness.csv', 'bias_stiffness.png']
     assert (tmp_path / 'bias_stiffness.png').read_bytes() == b'earlier figure'

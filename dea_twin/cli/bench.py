@@ -36,38 +36,33 @@ def _fmt(x: float, unit: str = '') -> str:
     return 'n/a' if x is None or x != x else f'{x:.3g}{unit}'
 
 
-def latency(rounds: int, all_outputs: bool = False) -> dict | None:
-    """Run dea_twin.ros.latency in a child process on loopback DDS, a domain in 100..140;
-    all_outputs: every output topic of the twin subscribed too (issue 19's second set-up)."""
+def _ros_child(module: str, args: list[str], timeout: float) -> dict | None:
+    """``python -m module ARGS --domain D --json`` on loopback DDS (a domain in 100..140):
+    its JSON, or None when it failed or timed out (its stderr tail printed)."""
     from ..ros.env import own_domain
     domain = own_domain(first=100, count=41)
     try:
-        out = subprocess.run([sys.executable, '-m', 'dea_twin.ros.latency', '--rounds',
-                              str(rounds), '--domain', str(domain), '--json']
-                             + (['--all-outputs'] if all_outputs else []),
-                             capture_output=True, text=True, timeout=240 + rounds * 0.1)
+        out = subprocess.run([sys.executable, '-m', module, *args, '--domain', str(domain),
+                              '--json'], capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return None
     if out.returncode != 0:
         print(out.stderr[-2000:], file=sys.stderr)
         return None
     return json.loads(out.stdout)
+
+
+def latency(rounds: int, all_outputs: bool = False) -> dict | None:
+    """dea_twin.ros.latency in a child process; all_outputs: every output topic of the
+    twin subscribed too (issue 19's second set-up)."""
+    return _ros_child('dea_twin.ros.latency', ['--rounds', str(rounds)]
+                      + (['--all-outputs'] if all_outputs else []), 240 + rounds * 0.1)
 
 
 def controller_loop(steps: int, seconds: float) -> dict | None:
     """dea_twin.ros.loop (a 1 kHz loop in lockstep and in real time) in a child process."""
-    from ..ros.env import own_domain
-    domain = own_domain(first=100, count=41)
-    try:
-        out = subprocess.run([sys.executable, '-m', 'dea_twin.ros.loop', '--steps', str(steps),
-                              '--seconds', str(seconds), '--domain', str(domain), '--json'],
-                             capture_output=True, text=True, timeout=600)
-    except subprocess.TimeoutExpired:
-        return None
-    if out.returncode != 0:
-        print(out.stderr[-2000:], file=sys.stderr)
-        return None
-    return json.loads(out.stdout)
+    return _ros_child('dea_twin.ros.loop', ['--steps', str(steps), '--seconds', str(seconds)],
+                      600)
 
 
 def _loop_targets(loop: dict | None) -> list[dict]:

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import functools
 import os
+import stat
 import warnings
 from typing import Callable, Iterator
 
@@ -79,7 +80,10 @@ def check_replaceable(*paths: str) -> None:
     device or symlink): never replaced. A command calls it before its work too."""
     for p in paths:
         if os.path.lexists(p) and not (os.path.isfile(p) and not os.path.islink(p)):
-            raise OutputError(f'cannot write {shown(p)}: it exists and is not a regular file')
+            kind = ('a symbolic link' if os.path.islink(p) else 'a directory' if os.path.isdir(p)
+                    else 'a FIFO' if stat.S_ISFIFO(os.stat(p).st_mode) else 'a special file')
+            raise OutputError(f'cannot write {shown(p)}: it is {kind}, not a regular file '
+                              '(left as it is)')
 
 
 @contextlib.contextmanager

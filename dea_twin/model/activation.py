@@ -17,16 +17,22 @@ from .kernels import bounds
 from .scene import Scene, shown
 
 
+def as_floats(values, what: str) -> np.ndarray:
+    """``values`` as a float array, or CommandError "{what} ... is not a list of numbers":
+    text, booleans, None and objects are not numbers (np.asarray would take '4000')."""
+    try:
+        raw = np.asarray(values)
+        if raw.dtype.kind not in 'iuf':
+            raise TypeError
+        return raw.astype(float)
+    except (TypeError, ValueError, OverflowError):
+        raise CommandError(f'{what} {shown(values)} is not a list of numbers') from None
+
+
 def _command(values, n: int, name: str) -> tuple[np.ndarray, float, float]:
     """(a (n,) float, min, max): ``values`` as a finite float array, or CommandError naming
     the problem. One compiled pass finds both bounds and any NaN; inf shows in them."""
-    try:
-        raw = np.asarray(values)
-        if raw.dtype.kind not in 'iuf':     # text, booleans, None, objects are not numbers
-            raise TypeError
-        a = raw.astype(float)
-    except (TypeError, ValueError, OverflowError):
-        raise CommandError(f'{name} command {shown(values)} is not a list of numbers') from None
+    a = as_floats(values, f'{name} command')
     if a.ndim != 1:     # [[0, 3000, 0]] was 'has 3 values, the scene has 3 taxels'
         raise CommandError(f'{name} command of shape {a.shape} is not a flat list of {n} '
                            'numbers')

@@ -137,7 +137,7 @@ def _check_arguments(scene: Scene, spec: object, start: object, stop: object, st
     if not (_real(start) and _real(stop)) or not (math.isfinite(start) and math.isfinite(stop)) \
             or start == stop:
         raise SceneError(f'trace range {shown(start)} .. {shown(stop)} must be two different '
-                         'finite numbers')
+                         'numbers, both finite')
     if not _real(step) or not (math.isfinite(step) and step > 0):
         raise SceneError(f'trace step {shown(step)} must be a finite number > 0')
     if isinstance(max_points, (bool, np.bool_)) or not isinstance(max_points, numbers.Integral) \

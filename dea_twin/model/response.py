@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .activation import as_command, check_activation, voltage_command
+from .activation import as_command, as_floats, check_activation, voltage_command
 from .dynamics import (INERTIAL, QUASI_STATIC, DynamicSystem, DynState, lumped_mass, outputs,
                        state_terms)
 from .errors import CommandError, PullInError, SceneError
@@ -198,13 +198,7 @@ def _check_times(t, n: int = 1) -> np.ndarray:
         len(t) if isinstance(t, (list, tuple, range)) else None)
     if size is not None:
         check_output_count(size, n)         # before a copy of a huge list is made
-    try:
-        raw = np.asarray(t)
-        if raw.dtype.kind not in 'iuf':     # text, booleans, None, objects are not times
-            raise TypeError
-        t = raw.astype(float)
-    except (TypeError, ValueError, OverflowError):
-        raise CommandError(f'times {shown(t)} are not a list of numbers') from None
+    t = as_floats(t, 'times')
     if t.ndim == 0:
         t = t.reshape(1)
     if t.ndim != 1 or t.size == 0:
