@@ -151,9 +151,13 @@ def test_a_step_command_rings_as_simulate_says(procs, probe, dynamic_scene):
     reset = probe.node.create_client(Trigger, '/dea_twin/reset')
     assert _call(probe, reset, Trigger.Request()).success
     probe.wait_for(lambda: values()['resets'] == '1', timeout=10)
+    # every step is published, so the steps made before the reset may still be on their
+    # way (another writer than /diagnostics): wait for the state at rest, then for more
+    probe.wait_for(lambda: max(abs(x) for x in joints[-1].position) < 1e-9, timeout=10,
+                   what='a state at rest after the reset')
     n = len(joints)
     probe.wait_for(lambda: len(joints) > n + 2, timeout=5)
-    assert max(abs(x) for x in joints[-1].position) < 1e-9
+    assert all(max(abs(x) for x in m.position) < 1e-9 for m in joints[n:])
     assert stamp_s(joints[-1]) >= t_before
     # the states' stamps never run back: not across batches, the refusal or the reset
     assert np.all(np.diff([stamp_s(m) for m in joints]) >= 0)
