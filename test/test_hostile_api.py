@@ -444,3 +444,20 @@ def test_an_output_that_is_not_a_regular_file_is_refused_and_left(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and 'not a regular file' in out.stderr, out.stderr
     assert os.path.exists(fifo) and not os.path.isfile(fifo)
+
+
+def test_a_live_reconfigure_of_a_twin_in_time_keeps_no_old_system():
+    """Issue 18: each live change of a twin that had stepped kept its old System (and the
+    DynamicSystem built for it) for good. Weak references show every old one collected."""
+    import gc
+    import weakref
+    twin = dea_twin.Twin(dea_twin.load_scene(SCENE, **DYNAMIC))
+    old = []
+    for k in range(12):
+        twin.advance(1e-3, voltage=[0.0, 1000.0 + 100 * k, 0.0])
+        old.append(weakref.ref(twin.system))
+        twin.reconfigure(bias_stiffness=1e7 * (1 + 0.01 * (k + 1)))
+    twin.advance(1e-3, voltage=[0.0, 1000.0, 0.0])
+    gc.collect()
+    alive = [r for r in old if r() is not None]
+    assert not alive, f'{len(alive)} of {len(old)} old systems still alive'

@@ -49,7 +49,6 @@ MAX_OUTPUT_VALUES = 1 << 22
 # The smallest rtol of a call: the floor of the scene key dynamics_rtol (one floor).
 RTOL_FLOOR = KEY_BY_NAME['dynamics_rtol'].bounds[0]
 
-_SYSTEMS: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
 # Each system's settled strokes per command (the stroke scale rtol is relative to).
 _TARGETS: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
 # advance()'s memory per twin (:class:`_Hold`): a node steps one command many times.
@@ -57,11 +56,11 @@ _HOLDS: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
 
 
 def dynamic_system(system) -> DynamicSystem:
-    """The DynamicSystem of a static System (built once per System)."""
-    d = _SYSTEMS.get(system)
-    if d is None:
-        d = _SYSTEMS[system] = DynamicSystem(system)
-    return d
+    """The DynamicSystem of a static System (built once per System, and owned by it:
+    :attr:`System.dynamic`). A weak-key table from System to DynamicSystem kept every old
+    System alive, as each value holds its key: a node reconfigured live grew by ~28 kB
+    per change (216 -> 292 MB in 120 s of parameter changes, issue 18)."""
+    return system.dynamic
 
 
 @dataclass(frozen=True)
