@@ -152,21 +152,23 @@ def test_lockstep_is_one_step_per_command_as_simulate_says(procs, probe, tmp_pat
     got = np.array([m.data for m in strokes])
     assert np.array_equal(got, np.array([m.position for m in joints]))
     scene = dea_twin.load_scene(DYNAMIC)
-    # the same held command in one Twin.simulate over the 200 steps
-    traj = dea_twin.Twin(scene).simulate(dt * np.arange(1, 201), voltage=STEP)
+    # the same held command in one Twin.simulate over the steps (and one more: simulate
+    # lands its final integrator step on its last output time, which a chain of steps that
+    # goes on does not; there they differ by ~4e-11 m, far inside rtol)
+    traj = dea_twin.Twin(scene).simulate(dt * np.arange(1, 202), voltage=STEP)
     assert traj.ok and float(np.max(np.abs(traj.stroke))) > 1e-6
-    assert np.max(np.abs(got - traj.stroke)) <= SIMULATE_AGREEMENT, \
-        np.max(np.abs(got - traj.stroke))
+    assert np.max(np.abs(got - traj.stroke[:200])) <= SIMULATE_AGREEMENT, \
+        np.max(np.abs(got - traj.stroke[:200]))
     # deterministic: bitwise the chain of Twin.advance(time_step) of the same commands
     twin = dea_twin.Twin(scene)
     chain = np.array([twin.advance(dt, voltage=c).stroke for c in commands])
     assert np.array_equal(got, chain)
 
 
-# [m] Twin.simulate over a grid against a chain of Twin.advance of one held command:
-# the model's two paths agree to ~3e-11 m on this step (2e-6 of its 15 um stroke,
-# far inside dynamics_rtol 1e-4; measured), not bitwise; the node is bitwise the chain.
-SIMULATE_AGREEMENT = 1e-10
+# [m] Twin.simulate over a grid against a chain of Twin.advance of one held command, at
+# every output time but simulate's last: measured 2e-18 m over 200 steps (the same
+# integrator steps, interpolated alike); the node is bitwise the chain. Issue 19's bound.
+SIMULATE_AGREEMENT = 1e-12
 
 
 def test_lockstep_commands_act_on_their_own_step(procs, probe, tmp_path):
