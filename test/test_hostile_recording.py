@@ -34,7 +34,7 @@ import pytest
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
-from mcap.records import (Channel, Chunk, DataEnd, Footer, Header, McapRecord, Message, Metadata,
+from mcap.records import (Channel, Chunk, DataEnd, Footer, Header, McapRecord, Message,
                           Schema, Statistics)
 from mcap.writer import CompressionType, Writer
 
