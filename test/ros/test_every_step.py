@@ -152,10 +152,11 @@ def test_lockstep_is_one_step_per_command_as_simulate_says(procs, probe, tmp_pat
     got = np.array([m.data for m in strokes])
     assert np.array_equal(got, np.array([m.position for m in joints]))
     scene = dea_twin.load_scene(DYNAMIC)
-    # the same held command in one Twin.simulate over the steps (and one more: simulate
-    # lands its final integrator step on its last output time, which a chain of steps that
-    # goes on does not; there they differ by ~4e-11 m, far inside rtol)
-    traj = dea_twin.Twin(scene).simulate(dt * np.arange(1, 202), voltage=STEP)
+    # the same held command in one Twin.simulate over the steps and MARGIN more: simulate
+    # shortens its final integrator step to land on its last output time, so the outputs
+    # inside that step differ from a chain of steps that goes on (~1e-10 m, far inside
+    # rtol; measured: the last 2 of 260); the integrator's steps here are < 2 ms
+    traj = dea_twin.Twin(scene).simulate(dt * np.arange(1, 201 + MARGIN), voltage=STEP)
     assert traj.ok and float(np.max(np.abs(traj.stroke))) > 1e-6
     assert np.max(np.abs(got - traj.stroke[:200])) <= SIMULATE_AGREEMENT, \
         np.max(np.abs(got - traj.stroke[:200]))
@@ -169,6 +170,7 @@ def test_lockstep_is_one_step_per_command_as_simulate_says(procs, probe, tmp_pat
 # every output time but simulate's last: measured 2e-18 m over 200 steps (the same
 # integrator steps, interpolated alike); the node is bitwise the chain. Issue 19's bound.
 SIMULATE_AGREEMENT = 1e-12
+MARGIN = 20             # output times past the last step compared (20 ms)
 
 
 def test_lockstep_commands_act_on_their_own_step(procs, probe, tmp_path):
