@@ -42,13 +42,15 @@ class FitData:
 
     command: 'voltage' or 'activation'; commands: (T, N); outputs: name -> (T, N), names
     from :data:`OUTPUTS`; t: (T,) [s], increasing, or None for steady-state rows;
-    source: where it came from (for messages)."""
+    source: where it came from (for messages); initial: (N,) the command held from t = 0
+    to the first row of a time series (None: 0; a recording's first step has one)."""
 
     command: str
     commands: np.ndarray
     outputs: dict[str, np.ndarray]
     t: np.ndarray | None = None
     source: str = 'data'
+    initial: np.ndarray | None = None
 
     @property
     def rows(self) -> int:
@@ -76,6 +78,13 @@ class FitData:
             t = np.asarray(self.t, dtype=float)
             if t.shape != (c.shape[0],) or not np.all(np.diff(t) > 0) or t[0] < 0:
                 raise DataError(f'{self.source}: column t must rise strictly from t >= 0 [s]')
+        if self.initial is not None:
+            if self.t is None:
+                raise DataError(f'{self.source}: a start command needs a time series (t)')
+            u0 = np.asarray(self.initial, dtype=float)
+            if u0.shape != (c.shape[1],) or not np.all(np.isfinite(u0)):
+                raise DataError(f'{self.source}: the start command must be {c.shape[1]} finite '
+                                f'numbers, got shape {u0.shape}')
 
 
 def _number(text: str, row: int, column: str, source: str) -> float:
@@ -173,7 +182,11 @@ def read_csv(path: str | os.PathLike) -> FitData:
 
 
 def write_csv(path: str | os.PathLike, data: FitData) -> None:
-    """Write ``data`` in the layout :func:`read_csv` reads (round trip)."""
+    """Write ``data`` in the layout :func:`read_csv` reads (round trip). DataError for data
+    with a nonzero start command (a CSV series starts at rest with 0: it has no place)."""
+    if data.initial is not None and np.any(np.asarray(data.initial) != 0):
+        raise DataError(f'{data.source}: a CSV holds no start command; this time series '
+                        'starts with a nonzero one')
     n = data.taxels
     names = ([] if data.t is None else ['t']) + [f'{data.command}_{i}' for i in range(1, n + 1)]
     blocks = [] if data.t is None else [data.t[:, None]]

@@ -142,13 +142,26 @@ class Problem:
         self.used = _check_sigma(sigma, data)
         self.sigma = {k: float(sigma[k]) for k in self.used}
         self.size = sum(data.outputs[k].size for k in self.used)
+        self._last: tuple[bytes, tuple] | None = None       # predict's memo (x, result)
 
     # -- the model ------------------------------------------------------------
     def scene_at(self, x: np.ndarray) -> Scene:
         return self.scene.replace(**overrides(self.free, x, self.scene))
 
     def predict(self, x: np.ndarray) -> tuple[dict[str, np.ndarray], Twin, list[State]]:
-        """(outputs name -> (T, N), the twin, the static states per row (empty in time))."""
+        """(outputs name -> (T, N), the twin, the static states per row (empty in time)).
+        The last x is remembered: least_squares asks for the Jacobian at the point whose
+        residuals it has just had, and the implicit Jacobian needs that point's states
+        (without the memo every Jacobian re-solved every row once more)."""
+        key = np.asarray(x, dtype=float).tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        self._last = None
+        out = self._predict(x)
+        self._last = (key, out)
+        return out
+
+    def _predict(self, x: np.ndarray) -> tuple[dict[str, np.ndarray], Twin, list[State]]:
         try:
             twin = Twin(self.scene_at(x))
         except DeaTwinError as e:
@@ -175,10 +188,17 @@ class Problem:
     def _in_time(self, twin: Twin, x: np.ndarray) -> dict[str, np.ndarray]:
         kind, t = self.data.command, self.data.t
         out = {name: np.empty_like(self.data.outputs[name]) for name in self.used}
-        held, now, pending = np.zeros(self.scene.n), 0.0, []
+        held = (np.zeros(self.scene.n) if self.data.initial is None
+                else np.asarray(self.data.initial, dtype=float))
+        now, pending = 0.0, []
 
         def flush() -> None:
             nonlocal now
+            if pending and t[pending[0]] == now:   # a row at the twin's time: its state now
+                here = _outputs_of(twin.state)
+                for name in self.used:
+                    out[name][pending[0]] = here[name]
+                pending.pop(0)
             if not pending:
                 return
             times = t[pending] - now

@@ -14,7 +14,7 @@ import argparse
 import json
 import sys
 
-from ..calibration import CalibrationError, read_csv
+from ..calibration import CalibrationError, is_recording, read_csv, read_recording
 from ..calibration.fit import fit
 from ..calibration.scene_file import scene_yaml
 from ..model.scene import shown
@@ -24,7 +24,8 @@ from .common import add_scene_arguments, check_replaceable, replacing, scene_fro
 def add_parser(p: argparse.ArgumentParser) -> None:
     add_scene_arguments(p)
     p.add_argument('data', metavar='DATA', help='measurements: a CSV (voltage_i or activation_i, '
-                   'stroke_i, capacitance_i, G_i_x, G_i_y, theta_i; optional t)')
+                   'stroke_i, capacitance_i, G_i_x, G_i_y, theta_i; optional t), or a bag '
+                   'folder / .mcap recorded from the twin (dea-twin record)')
     p.add_argument('--free', required=True, metavar='NAMES',
                    help='scene keys to fit, comma-separated; key:per_taxel for one value per taxel')
     p.add_argument('--sigma', required=True, metavar='OUT=S[,OUT=S]',
@@ -53,8 +54,10 @@ def run(args: argparse.Namespace) -> int:
     paths = [args.output, args.report] + ([args.plot] if args.plot else [])
     check_replaceable(*paths)                     # before the fit, not after it
     scene = scene_from_args(args)
-    data = read_csv(args.data)
-    result = fit(scene, data, args.free, parse_sigma(args.sigma))
+    sigma = parse_sigma(args.sigma)
+    data = (read_recording(args.data, scene, outputs=list(sigma)) if is_recording(args.data)
+            else read_csv(args.data))
+    result = fit(scene, data, args.free, sigma)
     with replacing(*paths) as tmps:
         with open(tmps[0], 'w') as f:
             f.write(scene_yaml(result.scene, f'fitted by dea-twin fit to {args.data}'))
