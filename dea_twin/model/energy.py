@@ -31,6 +31,7 @@ import numpy as np
 from . import kernels as _kernels
 from .geometry import (AX, AY, BANDWIDTH, BX, BY, EX, EY, FX, FY, GX, GY, N_LOCAL, TH,
                        Geometry)
+from .laws import linear_law, tension_only_law
 
 N_SPRINGS = 5  # S_i1, DE_i1, DE_i2, S_i2, B_i
 
@@ -52,24 +53,6 @@ def _jacobian_template() -> np.ndarray:
 
 _J0 = _jacobian_template()
 _EYE = np.eye(2)
-
-
-def linear_law(l, k, l0):
-    """phi = 1/2 k (l - l0)^2 and its first two l-derivatives (the paper's springs)."""
-    stretch = l - l0
-    return 0.5 * k * stretch**2, k * stretch, k
-
-
-def tension_only_law(l, k, l0):
-    """A membrane that carries tension only: phi = 1/2 k max(l - l0, 0)^2.
-
-    A slack membrane wrinkles instead of buckling as a strut. phi is C^1 with a
-    jump of phi'' at l = l0 (0 below, k above); the trust region handles the kink,
-    and the Hessian there takes the one-sided value of the side l lies on.
-    """
-    taut = l > l0
-    stretch = np.where(taut, l - l0, 0.0)
-    return 0.5 * k * stretch**2, k * stretch, np.where(taut, k, 0.0)
 
 
 def bistable_law(l, k, lc, gap):
