@@ -44,7 +44,7 @@ import scipy.linalg
 from scipy.optimize import least_squares
 
 from ..model.errors import DeaTwinError
-from ..model.activation import activation_from_voltage
+from ..model.command import Command
 from ..model.geometry import BLOCK, Q_GY
 from ..model.scene import Scene
 from ..model.sensing import capacitance
@@ -279,7 +279,7 @@ def _gradient(system: System, activation: np.ndarray, voltage: np.ndarray | None
     """grad V (n,) of ``system`` at q under a command: a voltage command's activation is
     that system's own (it depends on full_activation_voltage, a parameter like any)."""
     if voltage is not None:
-        activation = activation_from_voltage(voltage, system.scene)
+        activation = Command.of(system.scene, voltage=voltage).activation
     return system.energy(activation, voltage).gradient(q)
 
 

@@ -7,7 +7,7 @@ import csv
 import math
 import os
 
-from ..model.activation import check_activation
+from ..model.command import Command
 from ..model.continuation import trace
 from ..model.errors import ArgumentError
 from ..model.scene import shown
@@ -57,8 +57,8 @@ def check_arguments(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
     scene = scene_from_args(args)
-    base = (None if args.activation is None
-            else check_activation(parse_list(args.activation, 'activation'), scene))
+    base = (None if args.activation is None else
+            Command.of(scene, activation=parse_list(args.activation, 'activation')).activation)
     output_dir(args.output)
     branch = trace(scene, args.param, args.start, args.stop, base_activation=base,
                    step=args.step, max_points=args.max_points)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .activation import as_command, as_floats, check_activation, voltage_command
+from .command import Command, as_floats, as_values
 from .dynamics import (INERTIAL, QUASI_STATIC, DynamicSystem, DynState, lumped_mass, outputs,
                        state_terms)
 from .errors import CommandError, PullInError, SceneError
@@ -134,18 +134,6 @@ class Modes:
 
 
 # -- commands and levels ------------------------------------------------------------------
-def electrode_command(twin, voltage=None, activation=None) -> tuple[np.ndarray, bool]:
-    """The held electrode voltages u (N,) [V] of a command, and whether it was a voltage.
-    An activation a is the voltage V_full sqrt(a) (MODEL.md 10)."""
-    s = twin.scene
-    if (activation is None) == (voltage is None):
-        raise CommandError('give exactly one of activation= or voltage=')
-    if voltage is not None:
-        return voltage_command(voltage, s)[0], True
-    a = check_activation(activation, s)
-    return s.full_activation_voltage * np.sqrt(a), False
-
-
 def check_pull_in(twin, u: np.ndarray) -> None:
     """PullInError for a command that pulls a DE in at once: an ideal source (R = 0) whose
     activation leaves no instantaneous stiffness, 1 - s a + g <= 0 (g the DE branch)."""
@@ -391,7 +379,8 @@ def simulate(twin, t, voltage=None, activation=None, rtol: float | None = None):
     """
     t_rel = _check_times(t, twin.system.n)
     rtol = _check_rtol(rtol, twin.scene)
-    u, is_voltage = electrode_command(twin, voltage, activation)
+    cmd = Command.of(twin.scene, activation, voltage)
+    u, is_voltage = cmd.u, cmd.is_voltage
     dsys, level, y0, raw, final, opts = _run(twin, t_rel, u, is_voltage, rtol)
     ok, status, message = _status(raw, level, dsys)
     traj = trajectory(twin, dsys, raw, u, level, ok, status, message, opts,
@@ -412,11 +401,8 @@ class _Hold:
 
     system: object
     scene: object
-    kind: str                 # 'voltage' or 'activation'
-    given: np.ndarray         # the command as given (float copy), to recognise it
+    command: Command          # the command as given and checked (values: to recognise it)
     rtol: float
-    u: np.ndarray
-    is_voltage: bool
     dsys: DynamicSystem
     level: str
     code: int
@@ -434,15 +420,15 @@ def _held(twin, voltage, activation, rtol) -> '_Hold | None':
     if hold is None or hold.system is not twin.system or hold.scene is not twin.scene:
         return None
     if (activation is None) == (voltage is None):
-        return None                         # electrode_command names the problem
+        return None                         # Command.of names the problem
     kind, given = ('voltage', voltage) if voltage is not None else ('activation', activation)
-    if kind != hold.kind or (rtol is not None and rtol != hold.rtol) or (
+    if kind != hold.command.kind or (rtol is not None and rtol != hold.rtol) or (
             rtol is None and hold.rtol != twin.scene.dynamics_rtol):
         return None
-    # the one check of a command's values (a fresh command meets it in electrode_command):
+    # the one check of a command's values (a fresh command meets it in Command.of):
     # text, None, a wrong length or NaN are a CommandError here too, never float()'s error
-    values = as_command(given, twin.scene.n, kind)
-    return hold if np.array_equal(values, hold.given) else None
+    values = as_values(given, twin.scene.n, kind)
+    return hold if np.array_equal(values, hold.command.values) else None
 
 
 def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None = None):
@@ -463,24 +449,21 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
     hold = _held(twin, voltage, activation, rtol)
     if hold is None:
         rtol = _check_rtol(rtol, twin.scene)
-        u, is_voltage = electrode_command(twin, voltage, activation)
+        cmd = Command.of(twin.scene, activation, voltage)
+        u = cmd.u
         memory = StepperMemory.new(twin.system.n, twin.scene.n)
-        dsys, level, y0, raw, final, opts = _run(twin, t_rel, u, is_voltage, rtol,
+        dsys, level, y0, raw, final, opts = _run(twin, t_rel, u, cmd.is_voltage, rtol,
                                                  overshoot=True, memory=memory)
-        given = voltage if voltage is not None else activation
         C0 = dsys.capacitance(y0.q)           # the charge target integrate() used
-        hold = _Hold(system=twin.system, scene=twin.scene,
-                     kind='voltage' if is_voltage else 'activation',
-                     given=as_command(given, twin.scene.n, 'voltage' if is_voltage
-                                      else 'activation'), rtol=rtol, u=u,
-                     is_voltage=is_voltage, dsys=dsys, level=level,
-                     code=_level_code(level, dsys), options=opts, memory=memory,
+        hold = _Hold(system=twin.system, scene=twin.scene, command=cmd, rtol=rtol,
+                     dsys=dsys, level=level, code=_level_code(level, dsys), options=opts,
+                     memory=memory,
                      charge_tol=opts.rtol * C0 * max(
                          float(np.max(np.abs(u), initial=0.0)),
                          float(np.max(np.abs(y0.Q / C0), initial=0.0)), 1.0))
         _HOLDS[twin] = hold
     else:
-        dsys, level, u = hold.dsys, hold.level, hold.u
+        dsys, level, u = hold.dsys, hold.level, hold.command.u
         tick = twin.state.t + t_rel[0]
         ours = hold.final is not None and twin.state is hold.state
         seg = hold.segment
@@ -489,7 +472,7 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
             q, v, e, Q = segment_state(seg, tick, dsys.n, dsys.N)
             y = DynState(t=float(tick), q=q, v=v, e=e, Q=Q, crossed=hold.final.crossed,
                          h=hold.final.h)
-            state = _state_of(twin, dsys, y, u, hold.is_voltage, 0, 0, 0.0,
+            state = _state_of(twin, dsys, y, u, hold.command.is_voltage, 0, 0, 0.0,
                               f'{level} response, inside the last integrator step')
             hold.state = state
             return state, True
@@ -525,7 +508,7 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
             h=hold.options.first_step or 0.0)
         y = DynState(t=float(raw.t[0]), q=raw.q[0].copy(), v=raw.v[0].copy(),
                      e=raw.e[0].copy(), Q=raw.Q[0].copy(), crossed=mem.crossed, h=mem.h)
-        state = _state_of(twin, dsys, y, u, hold.is_voltage, raw.steps,
+        state = _state_of(twin, dsys, y, u, hold.command.is_voltage, raw.steps,
                           raw.newton_iterations, raw.wall_time, message)
         hold.state = state
         # where the integrator is: past the call's end (overshoot) or at it

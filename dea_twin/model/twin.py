@@ -26,8 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .activation import (activation_command, as_command, effective_de_stiffness,
-                         voltage_command)
+from .command import Command, as_values
 from .errors import CommandError, EquilibriumError, SceneError
 from .geometry import BLOCK, Q_GY, Q_TH, Geometry, Points
 from .kernels import largest_move
@@ -250,14 +249,16 @@ class Twin:
         """
         return self.follow(*self.command(activation, voltage))
 
-    def follow(self, activation: np.ndarray, voltage: np.ndarray | None = None) -> State:
+    def follow(self, activation: np.ndarray | Command, voltage: np.ndarray | None = None
+               ) -> State:
         """:meth:`update` for a command that :meth:`command` has validated already.
 
-        activation: (N,) as returned by :meth:`command`; voltage: (N,) [V] or None.
-        The ROS node validates each command as it arrives and solves only the newest,
-        so it calls this and not ``update`` (no second validation).
+        activation: the :class:`~dea_twin.model.command.Command`, or its (N,)
+        activations with voltage (N,) [V] or None. The ROS node validates each command
+        as it arrives and solves only the newest, so it calls this and not ``update``
+        (no second validation).
         """
-        a, v = activation, voltage
+        a, v = activation if isinstance(activation, Command) else (activation, voltage)
         old = self.state
         new = self.solve(a, old.q, v)
         ok = new.result.ok
@@ -379,18 +380,11 @@ class Twin:
             q = state.q
         return states
 
-    def command(self, activation=None, voltage=None) -> tuple[np.ndarray, np.ndarray | None]:
-        """Validate a command; returns (activation (N,), voltage (N,) or None)."""
-        if (activation is None) == (voltage is None):
-            raise CommandError('give exactly one of activation= or voltage=')
-        s = self.system.scene
-        if voltage is not None:
-            v, a, a_max = voltage_command(voltage, s)
-        else:
-            (a, a_max), v = activation_command(activation, s), None
-        if s.activation_drop * a_max >= 1.0:
-            effective_de_stiffness(a, s, voltage=v)          # raises PullInError, named
-        return a, v
+    def command(self, activation=None, voltage=None) -> Command:
+        """Validate a command for a static solve: the
+        :class:`~dea_twin.model.command.Command` (it unpacks as (activation (N,),
+        voltage (N,) or None)); CommandError, or PullInError when s a_i >= 1."""
+        return Command.of(self.system.scene, activation, voltage, static=True)
 
     def solve(self, activation: np.ndarray, q0: np.ndarray, voltage=None, *,
               options: SolveOptions | None = None, system: System | None = None) -> State:
@@ -402,7 +396,7 @@ class Twin:
         'reduced' and 'auto' can return a verified (``ok``) state.
         """
         system = system or self.system
-        a = as_command(activation, system.scene.n, 'activation')
+        a = as_values(activation, system.scene.n, 'activation')
         q0 = self._check_q(q0, system)
         reference = getattr(self, 'reference', None)
         result = self.solver.solve_command(system, a, voltage, q0, options or self.options,

@@ -12,9 +12,9 @@ against a spec, histograms and scatter plots).
 
 from .errors import StudyError
 from .runner import RunReport, plan, run_study, solve_chunk
-from .spec import Command, Distribution, Study, Variable, load_study, parse_study
+from .spec import CommandPattern, Distribution, Study, Variable, load_study, parse_study
 from .summary import Spec, Summary, parse_spec, summarize
 
-__all__ = ['Command', 'Distribution', 'RunReport', 'Spec', 'Study', 'StudyError', 'Summary',
-           'Variable', 'load_study', 'parse_spec', 'parse_study', 'plan', 'run_study',
+__all__ = ['CommandPattern', 'Distribution', 'RunReport', 'Spec', 'Study', 'StudyError',
+           'Summary', 'Variable', 'load_study', 'parse_spec', 'parse_study', 'plan', 'run_study',
            'solve_chunk', 'summarize']

@@ -44,7 +44,7 @@ import numpy as np
 
 from ..model.scene import shown
 from .errors import StudyError
-from .spec import Command, Study, Variable
+from .spec import CommandPattern, Study, Variable
 
 MANIFEST = 'study.json'
 PART = 'part-{:05d}.parquet'
@@ -67,7 +67,7 @@ class Layout:
 
     n: int
     variables: tuple[Variable, ...]
-    commands: tuple[Command, ...]
+    commands: tuple[CommandPattern, ...]
     outputs: tuple[str, ...]
     warm_start: bool = False
 

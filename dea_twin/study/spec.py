@@ -45,7 +45,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..model.errors import SceneError
+from ..model.command import Command
+from ..model.errors import CommandError, SceneError
 from ..model.scene import (KEYS, MAX_SHOWN, Scene, load_scene, read_yaml_document, rule_text,
                            shown, shown_text)
 from .errors import StudyError
@@ -143,8 +144,11 @@ class Variable:
 
 
 @dataclass(frozen=True)
-class Command:
-    """One command pattern, applied to every scene: (N,) activations or voltages [V]."""
+class CommandPattern:
+    """One command pattern, applied to every scene: (N,) activations or voltages [V].
+    Checked against the base scene when the study is read, and on each scene (whose
+    max_voltage may differ) by :class:`dea_twin.model.command.Command` when it is
+    solved there (a refusal is that scene's row)."""
 
     kind: str                       # 'activation' or 'voltage'
     values: tuple[float, ...]
@@ -169,7 +173,7 @@ class Study:
     seed: int
     method: str
     variables: tuple[Variable, ...]
-    commands: tuple[Command, ...]
+    commands: tuple[CommandPattern, ...]
     outputs: tuple[str, ...]
     chunk_size: int | None
     warm_start: bool = False        # follow each scene from its neighbour (reconfigure)
@@ -505,20 +509,19 @@ def _grid(c: _Checker, where: str, kind: str, raw: Any, size: int, per_taxel: bo
     return tuple(float(v) for v in values)
 
 
-def _command(c: _Checker, scene: Scene, i: int, item: Any) -> Command:
+def _command(c: _Checker, scene: Scene, i: int, item: Any) -> CommandPattern:
     where = f'command {i}'
     if not isinstance(item, dict) or len(item) != 1:
         c.fail(f'{where}: expected {{activation: [...]}} or {{voltage: [...]}}, got {shown(item)}')
     (kind, values), = item.items()
     if kind not in ('activation', 'voltage'):
         c.fail(f'{where}: ' + _unknown('command kind', kind, ('activation', 'voltage')))
-    if not isinstance(values, list) or len(values) != scene.n:
+    if not isinstance(values, list):
         c.fail(f'{where}: {kind} {shown(values)} must be a list of {scene.n} values '
                '(one per taxel)')
     vals = tuple(c.number(v, f'{where}: {kind}') for v in values)
-    if kind == 'activation' and not all(0.0 <= v <= 1.0 for v in vals):
-        c.fail(f'{where}: activation {list(vals)} must lie in [0, 1]')
-    if kind == 'voltage' and not all(0.0 <= v <= scene.max_voltage for v in vals):
-        c.fail(f'{where}: voltage {list(vals)} must lie in [0, max_voltage = '
-               f'{scene.max_voltage:g} V]')
-    return Command(kind, vals)
+    try:
+        Command.of(scene, **{kind: vals})      # length and range on the base scene
+    except CommandError as e:
+        c.fail(f'{where}: {e}')
+    return CommandPattern(kind, vals)
