@@ -12,7 +12,8 @@ import pytest
 from scipy.linalg import eigh
 
 import dea_twin
-from dea_twin.model import integrator, response
+from dea_twin.model import clock, integrator, response
+from dea_twin.model.simulate import simulate
 from dea_twin.model.dynamics import DynState
 from dea_twin.model.errors import CommandError, PullInError, SceneError
 from dea_twin.model.geometry import BLOCK
@@ -155,7 +156,7 @@ def test_undamped_motion_conserves_kinetic_plus_potential_energy(scheme):
     twin.update(voltage=u)
     modes = twin.modes()
     d = response.dynamic_system(twin.system)
-    y0 = response.initial_state(twin, d)
+    y0 = clock.initial_state(twin, d)
     phi = modes.shapes[:, 0]
     amp = 1e-6 / np.max(np.abs(phi[d.stroke_index]))
     y0 = DynState(t=0.0, q=y0.q + amp * phi, v=y0.v, e=y0.e, Q=y0.Q)
@@ -183,7 +184,7 @@ def test_trapezoidal_rule_keeps_the_energy_an_ideal_step_releases():
     twin = twin_of(gravity=0.0)
     u = np.array([3000.0, 0.0, 1500.0])
     d = response.dynamic_system(twin.system)
-    y0 = response.initial_state(twin, d)
+    y0 = clock.initial_state(twin, d)
     a = d.activation(u)
     E0 = d.potential(y0.q, a, y0.e)
     released = E0 - d.potential(twin_of(gravity=0.0).update(voltage=u).q, a, y0.e)
@@ -223,7 +224,7 @@ def test_measured_convergence_order(scheme, order):
     twin = twin_of(mass_damping=50.0, electrode_resistance=2e6, de_relaxation_strength=0.2,
                    de_relaxation_time=0.005)
     d = response.dynamic_system(twin.system)
-    y0 = response.initial_state(twin, d)
+    y0 = clock.initial_state(twin, d)
     u = np.array([0.0, 2000.0, 0.0])
     T = 2e-3
     finals = []
@@ -255,7 +256,7 @@ def test_rtol_bounds_the_global_stroke_error():
     u = np.array([1500.0, 0.0, 2500.0])
     t = np.linspace(0, 0.03, 31)[1:]
     d = response.dynamic_system(twin.system)
-    y0 = response.initial_state(twin, d)
+    y0 = clock.initial_state(twin, d)
     fo = FirstOrder(twin, u)
     ref = solve_ivp(fo.f, (0, t[-1]), fo.pack(y0), method='LSODA', t_eval=t, jac=fo.jac,
                     rtol=1e-10, atol=1e-15)
@@ -441,8 +442,8 @@ def test_simulate_chains_and_advance_agrees():
 
 
 def test_a_chain_of_advance_takes_the_steps_of_one_simulate():
-    """advance() repeating a command goes on with the integrator's own steps (response._Hold:
-    the last step's end, its rates and the factor are kept; a call ending inside a step
+    """advance() repeating a command goes on with the integrator's own steps (the twin's
+    clock.hold: the last step's end, its rates and the factor are kept; a call ending inside a step
     is interpolated in it): the chain's states equal one simulate over the same times
     (to rounding, but for simulate's last output, where its last step is cut at the end).
     Dropping that memory before every call (every call the full path, its last step cut
@@ -462,12 +463,12 @@ def test_a_chain_of_advance_takes_the_steps_of_one_simulate():
         assert_allclose(chain, traj.q[:K], rtol=0, atol=1e-14)   # [m], q ~ 1e-2 m
         fresh = []
         for _ in range(K):
-            response._HOLDS.pop(c, None)
+            c.clock.hold = None
             fresh.append(c.advance(dt, voltage=u).stroke)
         assert_allclose(np.array(fresh), traj.stroke[:K], rtol=0, atol=2e-2 * scale)
-    assert response._HOLDS[a].state is a.state          # the fast path was taken
+    assert a.clock.hold.state is a.state                # the fast path was taken
     u[1] = 1000.0                                        # the caller's array, changed in place
-    expected, _ = response.simulate(a, [0.002], voltage=u.copy())   # a is not changed
+    expected, _ = simulate(a, [0.002], voltage=u.copy())            # a is not changed
     sa = a.advance(0.002, voltage=u)
     assert_allclose(sa.stroke, expected.stroke[-1], rtol=0,
                     atol=2e-3 * np.abs(expected.stroke).max())
@@ -486,7 +487,7 @@ def test_segment_interpolation_is_the_integrator_s_own_output():
     end the final state."""
     twin = twin_of(mass_damping=60.0, electrode_resistance=1e6, de_relaxation_strength=0.3)
     d = response.dynamic_system(twin.system)
-    y0 = response.initial_state(twin, d)
+    y0 = clock.initial_state(twin, d)
     u = np.array([0.0, 2500.0, 1000.0])
     opts = integrator.IntegratorOptions(rtol=1e-5, stroke_scale=1e-6)
     t_out = np.array([0.0031, 0.0047])

@@ -199,10 +199,10 @@ def test_mirror_pin_only_from_the_symmetric_branch_and_on_the_compiled_path():
 def test_warm_update_makes_its_energy_once_in_the_compiled_call(monkeypatch):
     """The warm update's hot path: one compiled call (the stiffness table of the command,
     the Newton steps and the move from the start), no Energy built in Python
-    (System.energy is not called), the move not measured again (Twin._adopt's
+    (System.energy is not called), the move not measured again (branch.adopt_state's
     largest_move is not called), and the same state, bitwise, as solve_full of the
     Energy that System.energy builds."""
-    import dea_twin.model.twin as twin_module
+    import dea_twin.model.branch as branch_module
     from dea_twin.model.system import System
     twin = Twin(load_scene(None, de_stiffness=[1.9e4, 2.1e4, 2.0e4], activation_drop=0.3))
     q0 = twin.state.q.copy()
@@ -213,7 +213,7 @@ def test_warm_update_makes_its_energy_once_in_the_compiled_call(monkeypatch):
     plain = fidelity.solve_full(energy, q0, tol=o.tol, max_iter=o.max_iter, max_step=o.max_step)
     calls = {'energy': 0, 'compiled': 0, 'move': 0}
     real_energy, real_compiled = System.energy, kernels.newton_solve_command
-    real_move = twin_module.largest_move
+    real_move = branch_module.largest_move
 
     def counted_move(*args):
         calls['move'] += 1
@@ -229,7 +229,7 @@ def test_warm_update_makes_its_energy_once_in_the_compiled_call(monkeypatch):
 
     monkeypatch.setattr(System, 'energy', counted_energy)
     monkeypatch.setattr(kernels, 'newton_solve_command', counted_compiled)
-    monkeypatch.setattr(twin_module, 'largest_move', counted_move)
+    monkeypatch.setattr(branch_module, 'largest_move', counted_move)
     s = twin.update(activation=a)
     assert calls == {'energy': 0, 'compiled': 1, 'move': 0}
     arc = twin._move_scale[0]

@@ -121,8 +121,8 @@ def _scheme(scheme: str, fixed: bool) -> Iterator[tuple[str, np.ndarray]]:
     u = np.array([3000.0, 0.0, 4200.0])
     opts = IntegratorOptions(rtol=2e-5, stroke_scale=1e-4, scheme=scheme, fixed_step=fixed,
                              first_step=2e-5 if fixed else 0.0)
-    _, _, _, raw, final, _ = response._run(twin, np.linspace(0, 0.01, 21), u, True, 2e-5,
-                                           options=opts)
+    _, _, _, raw, final, _ = response.run(twin, np.linspace(0, 0.01, 21), u, True, 2e-5,
+                                          options=opts)
     yield from _floats(f'scheme.{scheme}.{int(fixed)}', raw)
     yield from _floats(f'scheme.{scheme}.{int(fixed)}.final', final)
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.errors import DeaTwinError
-from ..model.response import simulate
+from ..model.simulate import simulate
 from ..model.scene import NODE_NAME
 from ..model.twin import Twin
 from .common import add_scene_arguments, scene_from_args

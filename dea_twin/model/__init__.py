@@ -2,8 +2,9 @@
 
 from . import jitcache  # noqa: F401  (first: the compiled kernels' cache directory)
 from .errors import CommandError, DeaTwinError, EquilibriumError, PullInError, SceneError
+from .modes import Modes
 from .scene import KEYS, Scene, load_scene
-from .response import Modes, Trajectory
+from .simulate import Trajectory
 from .solver import SolveResult, minimize
 from .static import SolveOptions
 from .status import Status

@@ -67,6 +67,20 @@ def as_values(values: Sequence[float] | np.ndarray, n: int, name: str) -> np.nda
     return checked_values(values, n, name)[0]
 
 
+def as_coordinates(q0, n: int) -> np.ndarray:
+    """q0 as a finite float array of n coordinates (n,), or CommandError naming the
+    problem (a short q0 was solved as given, and a NaN one searched for seconds)."""
+    try:
+        q = np.asarray(q0, dtype=float)
+    except (TypeError, ValueError):
+        raise CommandError(f'q0 {shown(q0)} is not a list of numbers') from None
+    if q.shape != (n,):
+        raise CommandError(f'q0 has shape {q.shape}, the scene has {n} coordinates')
+    if not np.all(np.isfinite(q)):
+        raise CommandError('q0 is not finite')
+    return q
+
+
 @dataclass(frozen=True)
 class Command:
     """One validated command for a scene of N taxels. SI units.

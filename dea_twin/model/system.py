@@ -37,13 +37,6 @@ class System:
         """Number of coordinates, 9N - 2."""
         return self.geometry.layout.size
 
-    @cached_property
-    def dynamic(self):
-        """This system in time (:class:`dea_twin.model.dynamics.DynamicSystem`), built on
-        first use and owned by the System, so it goes when the System goes."""
-        from .dynamics import DynamicSystem     # (dynamics builds on this module)
-        return DynamicSystem(self)
-
     def energy(self, activation: np.ndarray, voltage: np.ndarray | None = None, *,
                bias_free_length: np.ndarray | None = None,
                gravity_scale: float = 1.0) -> Energy:
