@@ -292,11 +292,12 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
     A call that repeats the last command (same values, rtol and scene) reuses what the
     last one checked and derived (twin.clock.hold, a :class:`~dea_twin.model.clock.Hold`):
     the command, the level, the stroke scale and the options, and, when the twin
-    adopted the last State, where the integrator is. The integrator's steps are its own (inertial level): the last one of
-    a call ends at or past the call's end, the State is interpolated in it as
-    ``simulate`` interpolates its outputs, and the next call goes on from that step's
-    end (or, when its end is still inside the step, is interpolated in it at once). So
-    a chain of calls takes the steps one ``simulate`` over the same time would take."""
+    adopted the last State, where the integrator is. The integrator's steps are its own
+    (inertial level): the last one of a call ends at or past the call's end, the State
+    is interpolated in it as ``simulate`` interpolates its outputs, and the next call
+    goes on from that step's end (or, when its end is still inside the step, is
+    interpolated in it at once). So a chain of calls takes the steps one ``simulate``
+    over the same time would take."""
     t_rel = np.array([_check_dt(dt)])
     hold = _held(twin, voltage, activation, rtol)
     if hold is None:
@@ -305,14 +306,14 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
         u = cmd.u
         memory = StepperMemory.new(twin.system.n, twin.scene.n)
         dsys, level, y0, raw, final, opts = run(twin, t_rel, u, cmd.is_voltage, rtol,
-                                                 overshoot=True, memory=memory)
+                                                overshoot=True, memory=memory)
         C0 = dsys.capacitance(y0.q)           # the charge target integrate() used
         hold = Hold(system=twin.system, scene=twin.scene, command=cmd, rtol=rtol,
-                     dsys=dsys, level=level, code=level_code(level, dsys), options=opts,
-                     memory=memory,
-                     charge_tol=opts.rtol * C0 * max(
-                         float(np.max(np.abs(u), initial=0.0)),
-                         float(np.max(np.abs(y0.Q / C0), initial=0.0)), 1.0))
+                    dsys=dsys, level=level, code=level_code(level, dsys), options=opts,
+                    memory=memory,
+                    charge_tol=opts.rtol * C0 * max(
+                        float(np.max(np.abs(u), initial=0.0)),
+                        float(np.max(np.abs(y0.Q / C0), initial=0.0)), 1.0))
         twin.clock.hold = hold
     else:
         dsys, level, u = hold.dsys, hold.level, hold.command.u
@@ -325,7 +326,7 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
             y = DynState(t=float(tick), q=q, v=v, e=e, Q=Q, crossed=hold.final.crossed,
                          h=hold.final.h)
             state = state_of(twin, dsys, y, u, hold.command.is_voltage, 0, 0, 0.0,
-                              f'{level} response, inside the last integrator step')
+                             f'{level} response, inside the last integrator step')
             hold.state = state
             return state, True
         if ours:
@@ -361,7 +362,7 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
         y = DynState(t=float(raw.t[0]), q=raw.q[0].copy(), v=raw.v[0].copy(),
                      e=raw.e[0].copy(), Q=raw.Q[0].copy(), crossed=mem.crossed, h=mem.h)
         state = state_of(twin, dsys, y, u, hold.command.is_voltage, raw.steps,
-                          raw.newton_iterations, raw.wall_time, message)
+                         raw.newton_iterations, raw.wall_time, message)
         hold.state = state
         # where the integrator is: past the call's end (overshoot) or at it
         hold.final = final if raw.segment is not None else (y if final is not None else None)

@@ -12,6 +12,11 @@ move. ``twin.state`` only ever holds a verified minimum or, after ``simulate`` /
 whose solve fails or ends unstable comes back flagged (``ok`` False) and leaves
 ``twin.state`` as it was. Every state also says whether it is physical
 (``State.physical``, ``State.violations``: dea_twin/model/validity.py).
+
+The Twin is a facade over modules of their own: the command (command.py), the
+reference and its cold start (coldstart.py), the branch followed, its snap-throughs
+and folds (branch.py), the state record (state.py), the twin's time state
+(clock.py) and the time response (response.py, simulate.py, modes.py, linearize.py).
 """
 
 from __future__ import annotations
@@ -26,8 +31,8 @@ import numpy as np
 
 from . import branch
 from .coldstart import solve_reference
-from .command import Command, as_coordinates, as_values
 from .clock import Clock
+from .command import Command, as_coordinates, as_values
 from .errors import EquilibriumError, SceneError
 from .geometry import BLOCK, Q_GY, Geometry
 from .linearize import linearize
@@ -53,7 +58,8 @@ class Twin:
     The twin owns the one seam every path goes through: ``system`` (the physics of the
     scene, :class:`~dea_twin.model.system.System`), ``options`` (one
     :class:`~dea_twin.model.static.SolveOptions`) and ``solver`` (the
-    :class:`~dea_twin.model.static.StaticSolver`); :meth:`solve` is the one call.
+    :class:`~dea_twin.model.static.StaticSolver`); :meth:`solve` is the one call. Its
+    time state is ``clock`` (:class:`~dea_twin.model.clock.Clock`, one per System).
     """
 
     def __init__(self, scene: Scene, *, max_step: float = 0.25):
