@@ -1,4 +1,4 @@
-"""Activation and voltage commands (MODEL.md section 4).
+"""The activation law: how a command softens the DEs (MODEL.md section 4).
 
 The paper's "equivalent stiffness" model: activation a_i in [0, 1] scales both DE
 segments of taxel i, k_DE,ij -> (1 - s a_i) k_DE,ij. A voltage V_i maps to
