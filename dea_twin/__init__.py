@@ -9,7 +9,8 @@
 
 from .model import (CommandError, DeaTwinError, EquilibriumError, Modes, PullInError, Scene,
                     SceneError, SolveOptions, SolveResult, State, Status, Trajectory, Twin,
-                    load_scene, minimize)
+                    minimize)
+from .scenefile import load_scene
 
 __version__ = '0.1.0'
 __all__ = ['CommandError', 'DeaTwinError', 'EquilibriumError', 'Modes', 'PullInError', 'Scene',

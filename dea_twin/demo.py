@@ -17,7 +17,7 @@ import pathlib
 import sys
 
 from .cli.solve import format_table
-from .model.scene import load_scene
+from .scenefile import load_scene
 from .model import warmup
 from .model.studies import STUDIES
 from .model.twin import Twin

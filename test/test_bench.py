@@ -3,7 +3,7 @@
 
 def test_bench_quick_runs(tmp_path, monkeypatch):
     from dea_twin.bench import scaling, workprecision
-    from dea_twin.model.scene import load_scene
+    from dea_twin import load_scene
     # a smaller bench for the test suite: two scenes, sizes up to 100
     monkeypatch.setattr(workprecision, 'scenes', lambda quick: {
         'nominal (N = 3)': load_scene(None), 'N = 10': load_scene(None, taxels=10, gravity=0.0,

@@ -5,7 +5,7 @@ import pytest
 from helpers import assert_allclose, assert_verified_minimum
 
 from dea_twin.model import fidelity, kernels
-from dea_twin.model.scene import load_scene
+from dea_twin import load_scene
 from dea_twin.model.solver import minimize
 from dea_twin.model.twin import Twin
 from dea_twin.model.activation import effective_de_stiffness

@@ -25,7 +25,7 @@ import pytest
 
 import dea_twin
 from dea_twin.model.errors import CommandError, DeaTwinError, PullInError, SceneError
-from dea_twin.model.scene import parse_value, read_yaml
+from dea_twin.yamlio import parse_value, read_yaml
 from dea_twin.ros.params import check_node_scene, node_arguments, split_ros_args
 
 from test_hostile_cli import PY, ROOT, _limit_memory, _run, assert_one_line, cli

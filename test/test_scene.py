@@ -9,7 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dea_twin
-from dea_twin.model.scene import KEY_BY_NAME, KEYS, load_scene, parse_value
+from dea_twin import load_scene
+from dea_twin.model.scene import KEY_BY_NAME, KEYS
+from dea_twin.yamlio import parse_value
 
 NOMINAL = 'config/three_taxel.yaml'
 

@@ -29,8 +29,11 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import dea_twin
-from dea_twin.model.scene import (KEY_BY_NAME, KEYS, MAX_FILE_BYTES, MAX_SHOWN, Scene,
-                                  load_scene, node_blocks, select_block)
+from dea_twin import load_scene
+from dea_twin.model.scene import KEY_BY_NAME, KEYS, Scene
+from dea_twin.model.text import MAX_SHOWN
+from dea_twin.scenefile import node_blocks, select_block
+from dea_twin.yamlio import MAX_FILE_BYTES
 
 ROOT = Path(__file__).resolve().parents[1]
 H = 'dea_twin:\n  ros__parameters:\n'
@@ -388,16 +391,16 @@ def test_generated_refusals_are_the_same_line_in_solve_and_run(tmp_path, doc):
 
 
 def test_value_quotes_are_cut_at_the_limit():
-    from dea_twin.model.scene import shown
+    from dea_twin.model.text import shown
     assert len(shown('x' * 10_000)) <= MAX_SHOWN + 40
     assert '(10000 entries)' in shown(list(range(10_000)))
     assert MAX_FILE_BYTES == 1 << 20
 
 
 def test_docs_scenes_md_is_generated_from_the_key_table():
-    from dea_twin.model.scene_doc import markdown
+    from dea_twin.scene_doc import markdown
     text = (ROOT / 'docs' / 'SCENES.md').read_text(encoding='utf-8')
-    assert text == markdown(), 'regenerate: python -m dea_twin.model.scene_doc'
+    assert text == markdown(), 'regenerate: python -m dea_twin.scene_doc'
     for key in KEYS:
         assert f'| `{key.name}` |' in text
 

@@ -12,7 +12,7 @@ from scipy.linalg import cho_solve_banded, eigh
 from dea_twin.model import kernels, solver
 from dea_twin.model.energy import Energy
 from dea_twin.model.errors import CommandError, PullInError
-from dea_twin.model.scene import load_scene
+from dea_twin import load_scene
 from dea_twin.model.system import System
 from dea_twin.model.twin import Twin
 

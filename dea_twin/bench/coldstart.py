@@ -35,7 +35,7 @@ TARGETS = {   # issue 12 item 2: (taxels, gravity, prestretch) -> seconds
 
 
 def scene(n: int, gravity: float, prestretch: str):
-    from ..model.scene import load_scene
+    from ..scenefile import load_scene
     pre = 0.01 * n / 3 if prestretch == 'scaled' else float(prestretch)
     return load_scene(None, taxels=n, prestretch=pre, gravity=gravity)
 
@@ -116,7 +116,7 @@ def update_parts(repeats: int = 3000) -> dict:
     'iterations' and 'evaluations' are the compiled solve's for one of the moves.
     """
     from ..model import fidelity, kernels
-    from ..model.scene import load_scene
+    from ..scenefile import load_scene
     from ..model.twin import Twin
     twin = Twin(load_scene(None))
     cmds = [np.array([0.0, a, 0.0]) for a in np.linspace(0.1, 0.9, 9)]
@@ -173,7 +173,7 @@ def update_on_task(tol: float | None = None, repeats: int = 3000) -> float:
     fully activated), with the scene's solver_tolerance ``tol`` (None: the scene's). The
     twin alternates between that command and zero, so every call is that move (one way or
     back)."""
-    from ..model.scene import load_scene
+    from ..scenefile import load_scene
     from ..model.twin import Twin
     twin = Twin(load_scene(None) if tol is None else load_scene(None, solver_tolerance=tol))
     cmds = [np.array([0.0, 1.0, 0.0]), np.zeros(3)]

@@ -5,7 +5,8 @@ from __future__ import annotations
 import os
 import platform
 
-from ..model.scene import Scene, load_scene
+from ..model.scene import Scene
+from ..scenefile import load_scene
 
 
 def scene_for(n: int) -> Scene:

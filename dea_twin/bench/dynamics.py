@@ -26,7 +26,7 @@ from scipy.integrate import solve_ivp
 
 from ..model import integrator, kernels, response
 from ..model.dynamics import INERTIAL
-from ..model.scene import load_scene
+from ..scenefile import load_scene
 from ..model.twin import Twin
 from .core import scene_for
 

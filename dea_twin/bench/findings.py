@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 
-from ..model.scene import load_scene
+from ..scenefile import load_scene
 from ..model.studies import run_study
 from ..model.twin import Twin
 

@@ -18,7 +18,7 @@ from ..plots import plot_branch
 from .core import machine
 from ..demo import ROOT
 from ..model.continuation import trace
-from ..model.scene import load_scene
+from ..scenefile import load_scene
 from ..model.twin import Twin
 
 REPEATS = 5

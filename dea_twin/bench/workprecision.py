@@ -22,7 +22,7 @@ from ..model.energy import Energy, band_to_dense
 from ..model.solver import minimize
 from ..model.twin import Twin
 from .core import scene_for
-from ..model.scene import load_scene
+from ..scenefile import load_scene
 
 TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12)
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.text import shown
 from .errors import DataError
 
 MAX_ROWS = 100_000
@@ -101,7 +102,7 @@ def _layout(header: list[str], source: str) -> tuple[str, int, dict[str, list[in
             continue
         m = _COLUMN.match(name)
         if m is None:
-            raise DataError(f'{source}: unknown column {name[:60]!r} (expected t, voltage_i or '
+            raise DataError(f'{source}: unknown column {shown(name, 60)} (expected t, voltage_i or '
                             'activation_i, stroke_i, capacitance_i, G_i_x, G_i_y, theta_i)')
         kind, i = (m.group(1), m.group(2)) if m.group(1) else (f'G_{m.group(4)}', m.group(3))
         slot = found.setdefault(kind, {})

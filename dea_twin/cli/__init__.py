@@ -13,6 +13,7 @@ import os
 import sys
 
 from ..model.errors import DeaTwinError
+from ..model.text import one_line, shown, shown_text
 from .common import quiet_numerics
 
 # name -> (module under dea_twin.cli, one-line help)
@@ -42,8 +43,7 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):
         # argparse quotes some values raw ('unrecognized arguments: ...'): one line, bounded
         message = message.replace('\r', '\\r').replace('\n', '\\n')
-        if len(message) > 300:
-            message = f'{message[:300]}... ({len(message)} characters)'
+        message = shown_text(message, 300)
         self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
 
 
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     stdout that stopped early (exit 141, silently, as SIGPIPE would).
     """
     argv = list(sys.argv[1:] if argv is None else argv)
-    prog = 'dea-twin ' + next((a for a in argv if not a.startswith('-')), '')[:80]
+    prog = 'dea-twin ' + shown_text(next((a for a in argv if not a.startswith('-')), ''), 80)
     if (getattr(sys.stdout, 'encoding', None) or 'utf-8').lower().replace('-', '') != 'utf8':
         with contextlib.suppress(AttributeError, ValueError):   # ascii: '\\xb5m' for 'µm'
             sys.stdout.reconfigure(errors='backslashreplace')
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     except OSError as e:                # stdout on a full disk, a library that cannot load
-        text = ' '.join(f'{e.strerror or e}'.split())[:300]
+        text = one_line(f'{e.strerror or e}', 300)
         where = f' ({e.filename!r})' if e.filename else ''
         print(f'{prog.strip()}: error: {text}{where}', file=sys.stderr)
         return 2
@@ -97,13 +97,13 @@ def _main(argv: list[str]) -> int:
     if module is None:
         chosen = next((a for a in argv if not a.startswith('-')), None)
         if chosen is not None:
-            print(f"dea-twin: error: unknown command {chosen[:80]!r} "
+            print(f"dea-twin: error: unknown command {shown(chosen, 80)} "
                   f"(commands: {', '.join(COMMANDS)})", file=sys.stderr)
             return 2
         if argv and argv[0] in ('-h', '--help'):
             parser.print_help()
             return 0
-        what = f'unknown option {argv[0][:80]!r}' if argv else 'no command given'
+        what = f'unknown option {shown(argv[0], 80)}' if argv else 'no command given'
         print(f"dea-twin: error: {what} (commands: {', '.join(COMMANDS)}; "
               'see dea-twin --help)', file=sys.stderr)
         return 2

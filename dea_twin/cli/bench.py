@@ -168,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
 
     # -- the time response (issue 9 item 6; dea_twin/bench/dynamics.py) ---------------
     from ..bench import dynamics as dyn_bench
-    from ..model.scene import load_scene
+    from ..scenefile import load_scene
     dyn_rtol = load_scene(dyn_bench.SCENE).dynamics_rtol
     report['dynamics'] = dyn_bench.measure(quick, args.output, ros=not args.no_latency)
     dyn_md = '\n' + dyn_bench.markdown(report['dynamics'], dyn_rtol)

@@ -11,7 +11,10 @@ import warnings
 from typing import Callable, Iterator
 
 from ..model.errors import OutputError, SceneError
-from ..model.scene import NODE_NAME, Scene, load_scene, parse_value, shown
+from ..model.scene import NODE_NAME, Scene
+from ..model.text import shown
+from ..scenefile import load_scene
+from ..yamlio import parse_value
 
 
 def quiet_numerics(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:

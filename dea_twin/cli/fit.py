@@ -17,7 +17,7 @@ import sys
 from ..calibration import CalibrationError, read_csv
 from ..calibration.fit import fit
 from ..calibration.scene_file import scene_yaml
-from ..model.scene import shown
+from ..model.text import shown
 from .common import add_scene_arguments, check_replaceable, replacing, scene_from_args
 
 

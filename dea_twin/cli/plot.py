@@ -32,7 +32,8 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from ..recording.errors import RecordingError
-from ..recording.reader import RecordedMessage, iter_messages, printable
+from ..model.text import printable
+from ..recording.reader import RecordedMessage, iter_messages
 from .common import replacing
 
 F64 = 'std_msgs/msg/Float64MultiArray'

@@ -54,7 +54,8 @@ def check_arguments(args: argparse.Namespace) -> None:
     rclpy is imported: loading rcl runs its own RMW check, which :func:`ensure_loopback`
     must come before)."""
     from ..model.errors import SceneError
-    from ..model.scene import full_node_name, shown
+    from ..model.text import shown
+    from ..scenefile import full_node_name
     if args.duration is not None and not args.duration > 0:
         raise RecordingError(f'--duration {args.duration!r} must be > 0')
     if not 0 < args.chunk_seconds < math.inf:
@@ -79,7 +80,7 @@ def check_ros_names(args: argparse.Namespace) -> None:
     from rclpy.exceptions import InvalidTopicNameException
     from rclpy.validate_full_topic_name import validate_full_topic_name
 
-    from ..model.scene import shown
+    from ..model.text import shown
     from ..ros.params import check_with_rcl
     for t in args.topics:
         try:

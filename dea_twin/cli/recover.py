@@ -29,7 +29,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..recording.reader import printable
+    from ..model.text import printable
     from ..recording.recover import recover
     r = recover(args.broken, args.output, overwrite=args.overwrite,
                 compression=args.compression)

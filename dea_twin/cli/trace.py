@@ -10,7 +10,7 @@ import os
 from ..model.activation import check_activation
 from ..model.continuation import trace
 from ..model.errors import ArgumentError
-from ..model.scene import shown
+from ..model.text import shown
 from ..plots import plot_branch
 from .common import (add_scene_arguments, output_dir, parse_list, replacing, scene_from_args)
 

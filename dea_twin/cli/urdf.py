@@ -34,6 +34,7 @@ import numpy as np
 from ..model.errors import DeaTwinError
 from ..model.response import simulate
 from ..model.scene import NODE_NAME
+from ..model.text import shown
 from ..model.twin import Twin
 from .common import add_scene_arguments, scene_from_args
 
@@ -208,7 +209,7 @@ def _check_node(name: str) -> str:
     if (not name.startswith('/') or name.endswith('/')
             or not all(p and (p[0].isalpha() or p[0] == '_')
                        and all(c.isalnum() or c == '_' for c in p) for p in parts[1:])):
-        raise DeaTwinError(f'--node {name[:80]!r}: expected a fully qualified node name '
+        raise DeaTwinError(f'--node {shown(name, 80)}: expected a fully qualified node name '
                            'such as /dea_twin or /left/dea_twin')
     return name
 

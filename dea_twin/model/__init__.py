@@ -1,8 +1,9 @@
-"""The pure physics core of dea_twin: numpy and scipy only, never rclpy."""
+"""The pure physics core of dea_twin: numpy and scipy only, never rclpy (nor YAML: a scene
+file is read by :func:`dea_twin.load_scene`, dea_twin/scenefile.py)."""
 
 from . import jitcache  # noqa: F401  (first: the compiled kernels' cache directory)
 from .errors import CommandError, DeaTwinError, EquilibriumError, PullInError, SceneError
-from .scene import KEYS, Scene, load_scene
+from .scene import KEYS, Scene
 from .response import Modes, Trajectory
 from .solver import SolveResult, minimize
 from .static import SolveOptions
@@ -11,4 +12,4 @@ from .twin import State, Twin
 
 __all__ = ['CommandError', 'DeaTwinError', 'EquilibriumError', 'KEYS', 'Modes', 'PullInError',
            'Scene', 'SceneError', 'SolveOptions', 'SolveResult', 'State', 'Status', 'Trajectory',
-           'Twin', 'load_scene', 'minimize']
+           'Twin', 'minimize']

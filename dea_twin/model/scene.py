@@ -15,11 +15,10 @@ have exactly N (or N - 1) entries. Every number has physical bounds, stated in t
 mean" hint and docs/SCENES.md). Invalid input raises :class:`SceneError` with one
 line that names the key, the value (at most MAX_SHOWN characters of it) and the rule.
 
-The file is read once, here, for every path (``load_scene``, ``dea-twin solve``,
-``dea-twin run``): at most MAX_FILE_BYTES of UTF-8, no anchors, aliases, merge keys,
-duplicate or non-text keys, at most MAX_DEPTH levels deep. The node block is picked
-for the twin's full node name (``load_scene(path, node='/left/dea_twin')``) as
-:func:`select_block` says.
+The scene takes already-parsed mappings (:meth:`Scene.from_params`): reading the file
+(the hardened YAML of :mod:`dea_twin.yamlio`, its node block of
+:mod:`dea_twin.scenefile`) is done outside the model, and ``dea_twin.load_scene``
+composes the two. The model imports no YAML.
 
 The :class:`Scene` keeps the parameters as written (``scene.params``), so an
 override of ``taxels`` re-broadcasts scalar values to the new size.
@@ -30,18 +29,16 @@ from __future__ import annotations
 import difflib
 import math
 import numbers
-import os
-import re
-import reprlib
-import stat
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
 from .errors import SceneError
+# shown, shown_text and MAX_SHOWN are also read from here by modules written before
+# dea_twin.model.text was their home (a re-export, not a second definition).
+from .text import MAX_SHOWN, kind_of, shown, shown_text  # noqa: F401
 
 NODE_NAME = 'dea_twin'
 
@@ -216,42 +213,6 @@ KEY_BY_NAME: Mapping[str, Key] = MappingProxyType({k.name: k for k in KEYS})
 DISCRETE_RULES = frozenset({'count', 'flag', 'choice'})
 
 
-MAX_SHOWN = 200     # characters of a value quoted in an error message, at most
-
-
-def shown(value: Any, limit: int = MAX_SHOWN) -> str:
-    """``repr(value)`` for a message: a long list shows its first entries, and the text
-    is cut at ``limit`` characters, saying how long it was."""
-    if isinstance(value, int) and not isinstance(value, bool) and (
-            value.bit_length() > _INT_SHOWN_BITS):
-        # repr() of an int beyond the int-string limit raises ValueError
-        return f'an integer of {_decimal_digits(value)} digits'
-    if isinstance(value, (list, tuple)) and len(value) > 8:
-        head = ', '.join(shown(v, 40) for v in value[:8])
-        text = f'[{head}, ...] ({len(value)} entries)'
-    elif isinstance(value, str) and len(value) > limit:
-        return f'{value[:limit]!r}... ({len(value)} characters)'
-    else:
-        text = _REPR.repr(value)
-    if len(text) > limit:
-        text = f'{text[:limit]}... ({len(text)} characters)'
-    return text
-
-
-_INT_SHOWN_BITS = 3 * MAX_SHOWN    # an int of more than ~180 digits is shown by its size
-_REPR = reprlib.Repr()
-_REPR.maxstring = _REPR.maxother = MAX_SHOWN
-_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = 8
-_REPR.maxlevel = 3
-
-
-def _decimal_digits(value: int) -> int:
-    """The decimal digits of |value| without converting it to text (bounded time)."""
-    v = abs(value)
-    low = int((v.bit_length() - 1) * math.log10(2)) + 1 if v else 1   # digits - 1 or digits
-    return low + 1 if v >= 10 ** low else low
-
-
 def _g(x: float) -> str:
     return f'{x:g}'
 
@@ -339,7 +300,7 @@ def _broadcast(key: Key, value: Any, n: int) -> np.ndarray | float:
 def check_key_name(name: Any) -> Key:
     """The Key named ``name``; SceneError naming it (and the closest key) otherwise."""
     if not isinstance(name, str):
-        raise SceneError(f'scene key {shown(name)} ({_kind(name)}) is not a name; '
+        raise SceneError(f'scene key {shown(name)} ({kind_of(name)}) is not a name; '
                          'scene keys are words such as taxels')
     if name not in KEY_BY_NAME:
         close = difflib.get_close_matches(name[:MAX_SHOWN], KEY_BY_NAME, n=1)
@@ -454,336 +415,3 @@ class Scene:
     def total_length(self) -> float:
         """L = sum_i (2 l_S0,i + 2 l_DE0,i + 2 r_i) [m], the undeformed length (MODEL.md 1)."""
         return float(np.sum(2 * self.silicone_length + 2 * self.de_length + 2 * self.spacer_radius))
-
-
-# -- reading YAML ---------------------------------------------------------------------
-# One reading for every path (load_scene, the CLI's --set, `dea-twin run`, which hands
-# the node a params file it writes itself: dea_twin/ros/params.py). It refuses what a
-# scene never needs and an attacker would use: anchors and aliases (the alias bomb),
-# merge keys, duplicate keys, keys that are not text, deep nesting, big or non-UTF-8
-# files.
-MAX_FILE_BYTES = 1 << 20    # a scene is a few kB; a list for N = 100 000 taxels fits
-MAX_DEPTH = 32              # nested mappings and lists (a scene needs 6)
-MAX_INT_DIGITS = 4300       # Python's default int-string limit (sys.int_info)
-
-_BaseLoader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)   # libyaml when there
-
-
-class _Refused(Exception):
-    """Raised inside the loader; :func:`_load_yaml` turns it into a SceneError."""
-
-
-def _kind(value: Any) -> str:
-    """'an integer', 'null', ... : what a YAML value is, for a message."""
-    if value is None:
-        return 'null'
-    if isinstance(value, bool):
-        return 'a boolean'
-    if isinstance(value, int):
-        return 'an integer'
-    if isinstance(value, float):
-        return 'a number'
-    if isinstance(value, (list, tuple)):
-        return 'a list'
-    if isinstance(value, dict):
-        return 'a mapping'
-    return f'a {type(value).__name__}'
-
-
-class _Loader(_BaseLoader):
-    """YAML 1.1 safe loader that reads floats as ROS does: '1e4' and '1.0e7' are numbers.
-
-    PyYAML follows YAML 1.1, where an exponent needs a sign and a dot ('1.0e+7'),
-    so it would read '1.0e7' as a string; rcl_yaml_param_parser reads a double.
-    Mappings refuse duplicate keys, keys that are not text and merge keys ('<<').
-    """
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
-        if not isinstance(node, yaml.MappingNode):
-            raise _Refused(f'expected a mapping at line {node.start_mark.line + 1}')
-        out: dict[str, Any] = {}
-        lines: dict[str, int] = {}
-        for key_node, value_node in node.value:
-            line = key_node.start_mark.line + 1
-            if key_node.tag == 'tag:yaml.org,2002:merge':
-                raise _Refused(f"merge keys ('<<') are not accepted (line {line})")
-            key = self.construct_object(key_node, deep=True)
-            if not isinstance(key, str):
-                raise _Refused(f'key {shown(key)} at line {line} is {_kind(key)}, not a name '
-                               '(names are text; quote it if you mean it)')
-            if key in out:
-                raise _Refused(f'duplicate key {shown(key)} at line {line} (first at line '
-                               f'{lines[key]})')
-            out[key], lines[key] = self.construct_object(value_node, deep=deep), line
-        return out
-
-    def construct_yaml_int(self, node: yaml.ScalarNode) -> int | str:
-        """An integer as rcl_yaml_param_parser reads one, in bounded time.
-
-        YAML 1.1 base 60 ('1:40' -> 100) is text, as rcl reads it (strtol and strtod
-        both stop at ':', so rcl's value is the string '1:40'; a number key then
-        refuses it as not a number). More than MAX_INT_DIGITS digits is refused here,
-        naming the line: Python's int-string limit (4300 digits) would raise a
-        ValueError, and such a value is beyond every bound of a scene key anyway.
-        """
-        text = self.construct_scalar(node)
-        if ':' in text:
-            return text
-        body = text.lstrip('+-').replace('_', '')
-        digits = len(body[2:] if body[:2] in ('0x', '0b') else body)
-        if digits > MAX_INT_DIGITS:
-            raise _Refused(f'an integer of {digits} digits at line {node.start_mark.line + 1} '
-                           f'is longer than {MAX_INT_DIGITS} digits')
-        return super().construct_yaml_int(node)
-
-    def construct_yaml_float(self, node: yaml.ScalarNode) -> float | str:
-        """A float; YAML 1.1 base 60 ('1:30.5') is text, as rcl reads it (see above)."""
-        text = self.construct_scalar(node)
-        return text if ':' in text else super().construct_yaml_float(node)
-
-
-_Loader.add_constructor('tag:yaml.org,2002:int', _Loader.construct_yaml_int)
-_Loader.add_constructor('tag:yaml.org,2002:float', _Loader.construct_yaml_float)
-
-
-_Loader.add_implicit_resolver(
-    'tag:yaml.org,2002:float',
-    re.compile(r'''^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-                |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-                |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
-                |[-+]?\.(?:inf|Inf|INF)
-                |\.(?:nan|NaN|NAN))$''', re.X),
-    list('-+0123456789.'))
-
-
-def _check_events(text: str) -> None:
-    """Refuse anchors, aliases and nesting beyond MAX_DEPTH from the event stream,
-    before anything is built (so an alias bomb costs a scan, not its expansion)."""
-    depth = 0
-    for event in yaml.parse(text, Loader=_BaseLoader):
-        line = event.start_mark.line + 1
-        if isinstance(event, yaml.AliasEvent) or getattr(event, 'anchor', None) is not None:
-            raise _Refused(f'anchors and aliases (&name, *name) are not accepted (line {line})')
-        if isinstance(event, yaml.CollectionStartEvent):
-            depth += 1
-            if depth > MAX_DEPTH:
-                raise _Refused(f'nested deeper than {MAX_DEPTH} levels (line {line})')
-        elif isinstance(event, yaml.CollectionEndEvent):
-            depth -= 1
-
-
-def _load_yaml(text: str, what: str) -> Any:
-    """Parse ``text`` with the checks above; SceneError('{what}: ...') on anything wrong."""
-    try:
-        _check_events(text)
-        loader = _Loader(text)
-        try:
-            return loader.get_single_data()
-        finally:
-            loader.dispose()
-    except _Refused as e:
-        raise SceneError(f'{what}: {e}') from None
-    except yaml.YAMLError as e:
-        msg = ' '.join(str(e).split())
-        raise SceneError(f'{what} is not valid YAML: {shown_text(msg, 300)}') from None
-    except RecursionError:      # not reached with MAX_DEPTH, kept as a guard
-        raise SceneError(f'{what}: nested too deeply') from None
-    except UnicodeEncodeError as e:     # a command-line value with bytes that are not UTF-8
-        raise SceneError(f'{what} is not UTF-8 text: {e.reason} at character {e.start}') from None
-
-
-def shown_text(text: str, limit: int = MAX_SHOWN) -> str:
-    """``text`` cut at ``limit`` characters, saying how long it was."""
-    return text if len(text) <= limit else f'{text[:limit]}... ({len(text)} characters)'
-
-
-def parse_value(text: str) -> Any:
-    """One YAML value as a scene file would read it (for ``--set key=value``, ``-p``)."""
-    if len(text) > MAX_FILE_BYTES:
-        raise SceneError(f'value of {len(text)} characters is longer than a scene file may be '
-                         f'({MAX_FILE_BYTES} bytes)')
-    return _load_yaml(text, f'value {shown(text)}')
-
-
-def read_yaml(path: str | os.PathLike, kind: str = 'file') -> Any:
-    """Any YAML file (a study, a launch config) with the reading of scene files: the
-    same limits and refusals, SceneError naming ``kind`` and the path."""
-    return read_yaml_document(path, kind)[1]
-
-
-def read_yaml_document(path: str | os.PathLike, kind: str = 'file') -> tuple[str, Any]:
-    """:func:`read_yaml`, also returning the text it read (for a digest of the file)."""
-    path = _fspath(path, kind)
-    text = _read_text(path, kind)
-    return text, _load_yaml(text, f'{kind} {shown(path)}')
-
-
-def _fspath(path: Any, kind: str) -> str | bytes:
-    """``os.fspath(path)``; SceneError when ``path`` is not a path (an int, a list)."""
-    try:
-        return os.fspath(path)
-    except TypeError:
-        raise SceneError(f'{kind} path {shown(path)} ({_kind(path)}) is not a path') from None
-
-
-def _read_text(path: str, kind: str = 'scene file') -> str:
-    """The text of a scene file: a regular file of at most MAX_FILE_BYTES, UTF-8."""
-    label = f'{kind} {shown(path)}'
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise SceneError(f'{label} not found') from None
-    except OSError as e:
-        raise SceneError(f'{label}: {e.strerror}') from None
-    if stat.S_ISDIR(st.st_mode):
-        raise SceneError(f'{label} is a directory')
-    if not stat.S_ISREG(st.st_mode):
-        raise SceneError(f'{label} is not a regular file')
-    try:
-        with open(path, 'rb') as f:
-            data = f.read(MAX_FILE_BYTES + 1)
-    except OSError as e:
-        raise SceneError(f'{label}: {e.strerror}') from None
-    if len(data) > MAX_FILE_BYTES:
-        raise SceneError(f'{label} is larger than {MAX_FILE_BYTES} bytes (1 MiB): '
-                         f'{max(st.st_size, len(data))} bytes; a scene is a few kB')
-    if data[:2] in (b'\xff\xfe', b'\xfe\xff'):
-        raise SceneError(f'{label} is UTF-16 or UTF-32 text (it starts with a byte-order '
-                         'mark); save it as UTF-8')
-    if b'\x00' in data:
-        raise SceneError(f'{label} is not text: a NUL byte at offset {data.index(0)} '
-                         '(a binary file, or UTF-16 without a byte-order mark)')
-    try:
-        text = data.decode('utf-8')
-    except UnicodeDecodeError as e:
-        raise SceneError(f'{label} is not UTF-8 text: byte 0x{data[e.start]:02x} at offset '
-                         f'{e.start}') from None
-    return text[1:] if text.startswith('\ufeff') else text
-
-
-# -- node blocks ------------------------------------------------------------------------
-_NAME_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
-
-
-def full_node_name(node: str) -> str:
-    """'/ns/name' from 'name', '/name' or '/ns/name'; SceneError when it is not a ROS name."""
-    if not isinstance(node, str):
-        raise SceneError(f'node name {shown(node)} is not text')
-    name = node if node.startswith('/') else '/' + node
-    tokens = name[1:].split('/')
-    if not all(_NAME_TOKEN.fullmatch(t) for t in tokens):
-        raise SceneError(f'node name {shown(node)} is not a ROS node name '
-                         "(tokens of letters, digits and '_', separated by '/')")
-    return name
-
-
-def block_pattern(block: str) -> re.Pattern:
-    """rclpy's match of a params-file node name against a node's full name: a leading
-    '/' is added, '/*' matches one token and '/**' any number (rclpy/src/rclpy/node.cpp,
-    _populate_node_parameters_from_rcl_params)."""
-    name = block if block.startswith('/') else '/' + block
-    out, i = [], 0
-    while i < len(name):
-        if name.startswith('/**', i):
-            out.append('(/[A-Za-z0-9_]+)*')
-            i += 3
-        elif name.startswith('/*', i):
-            out.append('(/[A-Za-z0-9_]+)')
-            i += 2
-        else:
-            out.append(re.escape(name[i]))
-            i += 1
-    return re.compile(''.join(out))
-
-
-def node_blocks(doc: Any, what: str) -> list[tuple[str, dict[str, Any]]]:
-    """The (node name, ros__parameters) blocks of a parameters file, in file order.
-
-    Nested names join with '/', as rcl_yaml_param_parser joins them: ``left:`` /
-    ``dea_twin:`` is node ``left/dea_twin``.
-    """
-    if doc is None:
-        raise SceneError(f'{what} is empty')
-    if not isinstance(doc, dict):
-        raise SceneError(f"{what}: expected a mapping of node names to 'ros__parameters', "
-                         f'got {_kind(doc)}')
-    blocks: list[tuple[str, dict[str, Any]]] = []
-
-    def walk(prefix: str, mapping: dict[str, Any]) -> None:
-        for key, value in mapping.items():
-            if key == 'ros__parameters':
-                if not prefix:
-                    raise SceneError(f"{what}: 'ros__parameters' must be under a node name")
-                if not isinstance(value, dict):
-                    raise SceneError(f"{what}: node {shown(prefix)} has no 'ros__parameters' "
-                                     f'mapping (it is {_kind(value)})')
-                blocks.append((prefix, value))
-                continue
-            name = f'{prefix}/{key}' if prefix and not prefix.endswith('/') else prefix + key
-            if not isinstance(value, dict) or not value:
-                raise SceneError(f"{what}: node {shown(name)} has no 'ros__parameters' mapping")
-            walk(name, value)
-
-    walk('', doc)
-    return blocks
-
-
-def select_block(blocks: list[tuple[str, dict[str, Any]]], node: str,
-                 what: str, required: bool = True) -> dict[str, Any]:
-    """The parameters a node of full name ``node`` gets from ``blocks``.
-
-    Every block whose name matches the full name applies, wildcard blocks first and
-    specific ones over them (rclpy merges in file order; this reading does not let a
-    later '/**' undo a specific block). A file of one block applies to the twin
-    whatever its namespace, so long as the block names it: its last token is
-    'dea_twin' or the node's own name, or it is a wildcard. SceneError when none applies
-    (``required``), else {} (a shared parameters file with no block for this node).
-    """
-    fqn = full_node_name(node)
-    if not blocks and not required:
-        return {}
-    if not blocks:
-        raise SceneError(f"{what}: no node block (a mapping 'NAME: ros__parameters: ...')")
-    matching = [(b, p) for b, p in blocks if block_pattern(b).fullmatch(fqn)]
-    if not matching and len(blocks) == 1:
-        last = blocks[0][0].rstrip('/').rsplit('/', 1)[-1]
-        if '*' in blocks[0][0] or last in (NODE_NAME, fqn.rsplit('/', 1)[-1]):
-            matching = blocks
-    if not matching and not required:
-        return {}
-    if not matching:
-        found = ', '.join(shown(b, 60) for b, _ in blocks[:10]) + (
-            f' and {len(blocks) - 10} more' if len(blocks) > 10 else '')
-        raise SceneError(f"{what}: no node block applies to node '{fqn}' (blocks found: "
-                         f"{found}); key the scene by 'dea_twin', '{fqn}' or '/**'")
-    params: dict[str, Any] = {}
-    for _, p in sorted(matching, key=lambda bp: '*' not in bp[0]):     # stable: file order
-        params.update(p)
-    return params
-
-
-def read_params_file(path: str | os.PathLike, node: str = '/' + NODE_NAME,
-                     required: bool = True) -> dict[str, Any]:
-    """The ``ros__parameters`` that node ``node`` (its full name after remapping, e.g.
-    '/left/dea_twin') gets from a ROS 2 parameters file; see :func:`select_block`.
-
-    The file is read with the checks of this module: at most MAX_FILE_BYTES of UTF-8,
-    no anchors, aliases, duplicate or non-text keys, at most MAX_DEPTH levels deep.
-    """
-    path = _fspath(path, 'scene file')
-    what = f'scene file {shown(path)}'
-    return select_block(node_blocks(read_yaml(path, 'scene file'), what), node, what, required)
-
-
-def load_scene(path: str | os.PathLike | None = None, node: str = '/' + NODE_NAME,
-               **overrides: Any) -> Scene:
-    """Load and validate a scene file; keyword overrides apply on top of it.
-
-    ``node`` is the twin's full node name (after any ``__ns`` / ``__node`` remap): it
-    picks the file's node block as :func:`select_block` says. ``load_scene()`` with no
-    path gives the paper's nominal three-taxel scene. Raises :class:`SceneError` on
-    any invalid input.
-    """
-    if path is None:
-        return Scene.from_params({}, **overrides)
-    return Scene.from_params(read_params_file(path, node), source=os.fspath(path), **overrides)

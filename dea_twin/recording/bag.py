@@ -18,7 +18,7 @@ from pathlib import Path
 
 from mcap.records import Header
 
-from ..model.scene import shown
+from ..model.text import shown
 from .errors import RecordingError
 from .mcapio import MAGIC, CutShort, Framed, open_recording, records
 from .metadata import METADATA_FILE, read_metadata_yaml, write_metadata_yaml
@@ -167,7 +167,7 @@ def resolve_recording(path: str | os.PathLike) -> Path:
                                      'only single-file bags are supported')
             name = info.relative_file_paths[0]
             if os.path.isabs(name) or '..' in Path(name).parts or '\0' in name:
-                raise RecordingError(f"bag '{p}': metadata.yaml lists {name[:200]!r}, which is "
+                raise RecordingError(f"bag '{p}': metadata.yaml lists {shown(name)}, which is "
                                      'not a file inside the bag folder')
             f = p / name
             if not f.is_file():

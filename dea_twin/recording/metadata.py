@@ -15,7 +15,8 @@ from pathlib import Path
 import yaml
 
 from ..model.errors import SceneError
-from ..model.scene import parse_value, read_yaml, shown
+from ..model.text import shown
+from ..yamlio import parse_value, read_yaml
 from .errors import RecordingError
 from .qos import QosRecord, parse_qos_dicts, qos_dicts
 

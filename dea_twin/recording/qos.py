@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import yaml
 
 from ..model.errors import SceneError
-from ..model.scene import parse_value, shown
+from ..model.text import shown
+from ..yamlio import parse_value
 from .errors import RecordingError
 
 # RMW_DURATION_INFINITE = INT64_MAX ns, as rmw_time_t {sec, nsec}.
@@ -122,7 +123,7 @@ def _parse_duration(d: dict) -> int | None:
 def parse_qos_dicts(doc: object) -> list[QosRecord]:
     """Read a list of profile mappings (version 9 names or version <= 8 integers)."""
     if not isinstance(doc, list):
-        raise RecordingError(f'offered_qos_profiles {str(doc)[:200]!r} is not a list')
+        raise RecordingError(f'offered_qos_profiles {shown(doc)} is not a list')
     out = []
     for d in doc:
         try:

@@ -22,6 +22,7 @@ from typing import Iterator
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
 
 from .bag import resolve_recording
+from ..model.text import printable
 from .errors import RecordingError
 from .mcapio import (MAGIC, BadRecord, CutShort, Framed, SummarySection, chunk_records,
                      open_recording, read_summary, records)
@@ -94,14 +95,6 @@ def schema_text(data: bytes, type_name: str) -> str:
     except UnicodeDecodeError as e:
         raise RecordingError(f'the schema of {printable(type_name)} is not UTF-8 text '
                              f'({e.reason} at byte {e.start})') from None
-
-
-def printable(text: str, limit: int = 200) -> str:
-    """``text`` with every control or format character escaped (``\\x1b``, ``\\u202e``), so a
-    name read from a file cannot drive the terminal; cut at ``limit`` characters."""
-    out = ''.join(c if c.isprintable() else c.encode('unicode_escape').decode('ascii')
-                  for c in text[:limit])
-    return out if len(text) <= limit else f'{out}... ({len(text)} characters)'
 
 
 @dataclass

@@ -28,7 +28,8 @@ from mcap.records import Channel, Schema
 from .bag import BagWriter, prepare_output, resolve_recording
 from .errors import RecordingError, RecordingWriteError
 from .mcapio import open_recording
-from .reader import printable, salvage, schema_text
+from ..model.text import printable
+from .reader import salvage, schema_text
 from .typehash import installed_type_hash
 from .writer import RecordingWriter
 

@@ -33,7 +33,7 @@ from typing import IO, Callable
 
 from mcap.writer import CompressionType, Writer
 
-from ..model.scene import shown
+from ..model.text import shown
 from .errors import RecordingError, RecordingWriteError
 from .metadata import MCAP_METADATA_KEY, MCAP_METADATA_NAME, BagInfo, TopicInfo
 from .qos import QosRecord, offered_qos_yaml, parse_offered_qos_yaml

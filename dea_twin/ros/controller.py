@@ -27,6 +27,7 @@ from std_msgs.msg import Float64MultiArray
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..model.text import shown
 from .convert import array_msg
 from .topics import TOPIC_BY_NAME
 
@@ -164,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             step = [float(x) for x in args.step.split(',')]
         except ValueError:
-            print(f'controller: --step {args.step[:80]!r}: expected comma-separated volts',
+            print(f'controller: --step {shown(args.step, 80)}: expected comma-separated volts',
                   file=sys.stderr)
             return 2
     if not args.every >= 0:

@@ -20,6 +20,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..model.errors import CommandError
 from ..model.geometry import BLOCK, Q_GY
+from ..model.text import shown
 from ..model.twin import State
 from .topics import FRAME_ID, taxel_names
 
@@ -182,7 +183,7 @@ def taxel_command(msg: JointState, n: int, interface: str = 'voltage') -> dict[i
     out: dict[int, float] = {}
     for name in names:
         if name not in known:
-            raise CommandError(f"taxel command: unknown joint '{name[:80]}' (this twin has "
+            raise CommandError(f"taxel command: unknown joint {shown(name, 80)} (this twin has "
                                f'taxel_1..taxel_{n})')
         if known[name] in out:
             raise CommandError(f"taxel command: joint '{name}' given twice")

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Mapping, MutableMapping, NamedTuple
 
 from ..model.errors import DeaTwinError
+from ..model.text import printable, shown
 
 PROFILE_NAME = 'fastdds_loopback.xml'
 DISCOVERY_RANGE = 'SYSTEM_DEFAULT'
@@ -92,11 +93,6 @@ def _check_domain(domain_id: int) -> int:
     return domain_id
 
 
-def _short(value: object, n: int = 60) -> str:
-    s = repr(value)
-    return s if len(s) <= n else s[:n - 4] + '...' + s[-1]
-
-
 # ----------------------------------------------------------------------------- profile
 
 class _Bad(Exception):
@@ -123,7 +119,7 @@ def _text(el: ET.Element, path: tuple[str, ...]) -> str:
         raise _Bad(f'<{_where(path)}> has attributes, which dea_twin does not check')
     v = el.text or ''
     if v != v.strip():
-        raise _Bad(f'<{_where(path)}> is {_short(v)}, with spaces around the value (Fast DDS '
+        raise _Bad(f'<{_where(path)}> is {shown(v)}, with spaces around the value (Fast DDS '
                    'would not read it)')
     return v
 
@@ -138,7 +134,7 @@ def _child_text(el: ET.Element, name: str, path: tuple[str, ...]) -> str:
 def _uint(el: ET.Element, path: tuple[str, ...], top: int = 2 ** 32 - 1) -> None:
     v = _text(el, path)
     if not v.isascii() or not v.isdigit() or int(v) > top:
-        raise _Bad(f'<{_where(path)}> is {_short(v)}, not an integer in 0..{top}')
+        raise _Bad(f'<{_where(path)}> is {shown(v)}, not an integer in 0..{top}')
 
 
 def _int32(el: ET.Element, path: tuple[str, ...]) -> None:
@@ -149,7 +145,7 @@ def _choice(*allowed: str):
     def check(el: ET.Element, path: tuple[str, ...]) -> None:
         v = _text(el, path)
         if v not in allowed:
-            raise _Bad(f'<{_where(path)}> is {_short(v)}; dea_twin accepts only '
+            raise _Bad(f'<{_where(path)}> is {shown(v)}; dea_twin accepts only '
                        + ' or '.join(allowed))
     return check
 
@@ -163,7 +159,7 @@ def _loopback_address(el: ET.Element, path: tuple[str, ...]) -> None:
     try:
         ok = ipaddress.IPv4Address(v) in ipaddress.IPv4Network('127.0.0.0/8')
     except ValueError:
-        raise _Bad(f'<{_where(path)}> is {_short(v)}, not an IPv4 address in 127.0.0.0/8 '
+        raise _Bad(f'<{_where(path)}> is {shown(v)}, not an IPv4 address in 127.0.0.0/8 '
                    '(names are resolved by Fast DDS, so they are refused)') from None
     if not ok:
         raise _Bad(f'<{_where(path)}> is {v}, outside loopback 127.0.0.0/8')
@@ -203,13 +199,13 @@ def _walk(el: ET.Element, path: tuple[str, ...], children: dict, *, required: tu
     """Check that ``el`` holds only the ``children`` named (each checked by its function)."""
     for a in el.attrib:
         if _local(a) not in attrs:
-            raise _Bad(f'<{_where(path)}> has attribute {_short(_local(a))}, which dea_twin '
+            raise _Bad(f'<{_where(path)}> has attribute {shown(_local(a))}, which dea_twin '
                        'does not check')
     if (el.text or '').strip():
-        raise _Bad(f'<{_where(path)}> holds text {_short(el.text.strip())}')
+        raise _Bad(f'<{_where(path)}> holds text {shown(el.text.strip())}')
     for c in el:
         if (c.tail or '').strip():
-            raise _Bad(f'<{_where(path)}> holds text {_short(c.tail.strip())}')
+            raise _Bad(f'<{_where(path)}> holds text {shown(c.tail.strip())}')
     if not _elements(el):
         raise _Bad(f'<{_where(path)}> is empty (Fast DDS refuses the whole file then)')
     seen: set[str] = set()
@@ -245,7 +241,7 @@ def _profile_checker(transport_ids: set[str], defaults: list[str]):
         }, required=('transport_id', 'type', 'interfaceWhiteList'))
         tid = _child_text(el, 'transport_id', path)
         if tid in transport_ids:
-            raise _Bad(f'transport_id {_short(tid)} is declared twice')
+            raise _Bad(f'transport_id {shown(tid)} is declared twice')
         transport_ids.add(tid)
 
     user_ids: list[tuple[str, tuple[str, ...]]] = []
@@ -296,7 +292,7 @@ def _profile_checker(transport_ids: set[str], defaults: list[str]):
             raise _Bad(f'<{_where(path)}> has no profile_name')
         if el.get('is_default_profile', 'false') not in ('true', 'false'):
             raise _Bad(f'<{_where(path)}> is_default_profile is '
-                       f'{_short(el.get("is_default_profile"))}')
+                       f'{shown(el.get("is_default_profile"))}')
         if el.get('is_default_profile') == 'true':
             defaults.append(el.get('profile_name'))
 
@@ -332,7 +328,7 @@ def check_profile(path: str | os.PathLike) -> Path:
     problem.
     """
     p = Path(path)
-    label = f"Fast DDS profile '{_short(str(path), 120)[1:-1]}'"
+    label = f"Fast DDS profile '{printable(str(path), 120)}'"
     try:
         if not p.is_file():
             raise DdsEnvironmentError(f'{label} does not exist or is not a file')
@@ -356,7 +352,7 @@ def check_profile(path: str | os.PathLike) -> Path:
     decl = re.match(rb'(\xef\xbb\xbf)?<\?xml[^>]*encoding\s*=\s*["\']([^"\']*)', raw)
     if decl and decl.group(2).lower() not in (b'utf-8', b'utf8'):
         raise DdsEnvironmentError(f'{label} declares encoding '
-                                  f'{_short(decl.group(2).decode("utf-8", "replace"))}; '
+                                  f'{shown(decl.group(2).decode("utf-8", "replace"))}; '
                                   'Fast DDS reads UTF-8 only')
     if re.search(rb'</?\s*[A-Za-z_][\w.-]*:', raw):
         raise DdsEnvironmentError(f'{label} uses a namespace prefix on an element; Fast DDS '
@@ -378,13 +374,13 @@ def check_profile(path: str | os.PathLike) -> Path:
         elif name == 'profiles':
             _walk(root, ('profiles',), checks, repeat=tuple(checks))
         else:
-            raise _Bad(f'the root element is <{_short(name)[1:-1]}>, not <dds> or <profiles>')
+            raise _Bad(f'the root element is <{printable(name)}>, not <dds> or <profiles>')
         if len(defaults) != 1:
             raise _Bad(f'{len(defaults)} participant profiles have is_default_profile="true"; '
                        'exactly one must (else Fast DDS uses its built-in transports)')
         for tid, where in user_ids:
             if tid not in transport_ids:
-                raise _Bad(f'<{_where(where)}> {_short(tid)} names no declared '
+                raise _Bad(f'<{_where(where)}> {shown(tid)} names no declared '
                            'transport_descriptor')
     except _Bad as e:
         raise DdsEnvironmentError(f'{label}: {e}') from None
@@ -404,11 +400,11 @@ def check_environment(env: MutableMapping[str, str]) -> dict[str, str]:
     for var, why in REFUSED.items():
         value = env.get(var)
         if value:
-            raise DdsEnvironmentError(f'{var} is set ({_short(value)}); dea_twin refuses it '
+            raise DdsEnvironmentError(f'{var} is set ({shown(value)}); dea_twin refuses it '
                                       f'because {why}. Unset it')
     lho = env.get('ROS_LOCALHOST_ONLY')
     if lho not in (None, '', '0'):
-        raise DdsEnvironmentError(f'ROS_LOCALHOST_ONLY is {_short(lho)}; unset it: rcl maps 1 to '
+        raise DdsEnvironmentError(f'ROS_LOCALHOST_ONLY is {shown(lho)}; unset it: rcl maps 1 to '
                                   'rmw\'s LOCALHOST range, which binds sockets on 0.0.0.0 and '
                                   'the interface address (the profile keeps DDS on loopback)')
     rng = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
@@ -416,20 +412,20 @@ def check_environment(env: MutableMapping[str, str]) -> dict[str, str]:
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = rng = DISCOVERY_RANGE
     elif rng != DISCOVERY_RANGE:
         raise DdsEnvironmentError(
-            f'ROS_AUTOMATIC_DISCOVERY_RANGE is {_short(rng)}; dea_twin runs only with '
+            f'ROS_AUTOMATIC_DISCOVERY_RANGE is {shown(rng)}; dea_twin runs only with '
             f'{DISCOVERY_RANGE} (rmw then adds no transport or peer of its own; LOCALHOST '
             'binds 0.0.0.0 and the interface address)')
     rmw = env.get('RMW_IMPLEMENTATION')
     if not rmw:
         env['RMW_IMPLEMENTATION'] = rmw = RMW
     elif rmw != RMW:
-        raise DdsEnvironmentError(f'RMW_IMPLEMENTATION is {_short(rmw)}; dea_twin runs only with '
+        raise DdsEnvironmentError(f'RMW_IMPLEMENTATION is {shown(rmw)}; dea_twin runs only with '
                                   f'{RMW}, the rmw its loopback profile is for')
     skip = env.get('SKIP_DEFAULT_XML_FILE')
     if not skip:
         env['SKIP_DEFAULT_XML_FILE'] = skip = '1'
     elif skip != '1':
-        raise DdsEnvironmentError(f'SKIP_DEFAULT_XML_FILE is {_short(skip)}; it must be 1 (else '
+        raise DdsEnvironmentError(f'SKIP_DEFAULT_XML_FILE is {shown(skip)}; it must be 1 (else '
                                   'a DEFAULT_FASTRTPS_PROFILES.xml in the working directory '
                                   'overrides the profile)')
     if not env.get(PROFILE_VARIABLES[0]):
@@ -447,7 +443,7 @@ def check_environment(env: MutableMapping[str, str]) -> dict[str, str]:
     try:
         _check_domain(int(dom))
     except ValueError:
-        raise DdsEnvironmentError(f'ROS_DOMAIN_ID {_short(dom)} is not an integer') from None
+        raise DdsEnvironmentError(f'ROS_DOMAIN_ID {shown(dom)} is not an integer') from None
     keys = (PROFILE_VARIABLES[0], 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID',
             'RMW_IMPLEMENTATION', 'SKIP_DEFAULT_XML_FILE')
     return {k: env[k] for k in keys}

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..model.errors import DeaTwinError
+from ..model.text import shown, shown_text
 from ..recording import message_definition
 from .topics import FRAME_ID, TOPICS
 
@@ -205,7 +206,7 @@ class FoxgloveBridge:
                     supported_encodings=list(CLIENT_ENCODINGS))
             except Exception as e:  # noqa: BLE001 - the SDK raises its own error types
                 raise FoxgloveError(f'cannot serve Foxglove on {self.host}:{self.port}: '
-                                    f'{str(e)[:200]}') from None
+                                    f'{shown_text(str(e))}') from None
             self.port = int(self._server.port)
             self.topics = resolved
             self.commands = {t.name: t for t, spec in zip(resolved, TOPICS)
@@ -298,7 +299,7 @@ class FoxgloveBridge:
             why = (f'not a command topic of the twin ({", ".join(sorted(self.commands))})'
                    if target is None else
                    f'encoding {encoding!r} is not one of {", ".join(CLIENT_ENCODINGS)}')
-            _warn(f'foxglove: client {client} may not publish on {topic[:100]!r}: {why}')
+            _warn(f'foxglove: client {client} may not publish on {shown(topic, 100)}: {why}')
             return
         with self._lock:
             if topic not in self._publishers:
@@ -405,7 +406,7 @@ def json_message(msg_type: Any, data: bytes) -> Any:
     try:
         obj = json.loads(bytes(data).decode('utf-8'))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f'not JSON ({str(e)[:80]})') from None
+        raise ValueError(f'not JSON ({shown_text(str(e), 80)})') from None
     if not isinstance(obj, dict):
         raise ValueError(f'expected a JSON object, got {type(obj).__name__}')
     msg = msg_type()

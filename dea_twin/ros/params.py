@@ -35,8 +35,10 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from ..model.errors import ArgumentError, SceneError
 from ..model.response import check_dynamics
 from ..model.scene import (GLOBAL, JUNCTION, KEY_BY_NAME, NODE_NAME, TAXEL, Key, Scene,
-                           block_pattern, check_key_name, full_node_name, parse_value,
-                           read_params_file, rule_text, shown, shown_text)
+                           check_key_name, rule_text)
+from ..model.text import one_line, shown, shown_text
+from ..scenefile import block_pattern, full_node_name, read_params_file
+from ..yamlio import parse_value
 from .timing import step_period
 
 
@@ -69,17 +71,36 @@ def descriptor(key: Key) -> ParameterDescriptor:
     return d
 
 
+# The heartbeat's rate [Hz] must give a timer period rclpy can make and the machine can
+# keep: the bounds of the scene key (at least every 100 s, at most every 1 ms, the
+# command rate the node is built for). Outside them create_timer raises (1e-10 Hz: a
+# period past int64 nanoseconds) or spins (1e12 Hz: a 0 ns period), so the node checks
+# them again itself, before any timer is made.
+PUBLISH_RATE_RANGE = getattr(KEY_BY_NAME['publish_rate'], 'bounds', None) or (1e-2, 1e3)
+
+
+def heartbeat_period(rate: float) -> float:
+    """The heartbeat period [s] of ``publish_rate`` [Hz]; SceneError outside PUBLISH_RATE_RANGE."""
+    lo, hi = PUBLISH_RATE_RANGE
+    if not lo <= rate <= hi:
+        raise SceneError(f"scene key 'publish_rate': value {rate!r} Hz is outside the "
+                         f"node's heartbeat range [{lo:g}, {hi:g}] Hz")
+    return 1.0 / rate
+
+
 def check_node_scene(scene: Scene, use_sim_time: bool) -> None:
     """The twin node's own rules on a validated scene (SceneError, one line), beyond the
     scene keys' bounds; one function for the node's start-up and for every live
     parameter change, so the node never accepts at run time what it refuses at start:
 
+    - the heartbeat timer can be made (:func:`heartbeat_period`);
     - the step timer can be made (time_step / real_time_factor, :func:`timing.step_period`);
     - publish_clock excludes use_sim_time (the twin would wait for its own clock);
     - the dynamics level can step the scene (:func:`dea_twin.model.response.check_dynamics`:
       'inertial' with a lumped mass of 0 made every step fail).
     Pure: builds nothing, changes nothing.
     """
+    heartbeat_period(scene.publish_rate)
     step_period(scene.time_step, scene.real_time_factor)
     if scene.publish_clock and use_sim_time:
         raise SceneError('publish_clock and use_sim_time exclude each other: the twin '
@@ -232,7 +253,7 @@ def check_with_rcl(argv: list[str]) -> None:
         raise ArgumentError(f'--ros-args: unknown ROS arguments {shown_text(str(e))}') from None
     except _rclpy.RCLError as e:
         raise ArgumentError('--ros-args refused by rcl: '
-                            + shown_text(' '.join(str(e).split()), 300)) from None
+                            + one_line(e, 300)) from None
 
 
 @contextmanager

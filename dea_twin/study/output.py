@@ -42,7 +42,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..model.scene import shown
+from ..model.text import one_line, shown
 from .errors import StudyError
 from .spec import Command, Study, Variable
 
@@ -344,7 +344,7 @@ def read_manifest(directory: str) -> dict[str, Any] | None:
             old = json.loads(f.read(MAX_MANIFEST_BYTES + 1))
     except (OSError, ValueError, RecursionError) as e:
         raise StudyError(f"'{path}' is not a study manifest: "
-                         f"{' '.join(str(e).split())[:200]}") from None
+                         f"{one_line(e, 200)}") from None
     if not isinstance(old, dict):
         raise StudyError(f"'{path}' is not a study manifest (not a JSON object)")
     return old
@@ -484,7 +484,7 @@ def read_results(directory: str) -> tuple[Any, dict[str, Any]]:
         table = table.sort_by([('scene', 'ascending'), ('command', 'ascending')])
     except pa.ArrowException as e:
         raise StudyError(f"results directory '{directory}': parts that do not fit together "
-                         f"({' '.join(str(e).split())[:200]})") from None
+                         f"({one_line(e, 200)})") from None
     _refuse_repeats(directory, table)
     meta['parts'] = str(len(found))
     meta['commands'] = _labels(directory, manifest, meta)
@@ -532,7 +532,7 @@ def _read_part(path: str, index: int, directory: str, cap: int | None):
         table = pq.read_table(path)
     except Exception as e:      # pyarrow raises OSError, ArrowException, and others on bad bytes
         raise StudyError(f"'{path}' is not a readable part file "
-                         f"({' '.join(str(e).split())[:200]})") from None
+                         f"({one_line(e, 200)})") from None
     missing = [c for c in ('scene', 'command', 'ok') if c not in table.column_names]
     if missing:
         raise StudyError(f"'{path}' is not a part of a study: no column {missing[0]!r}")

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..model.errors import CommandError, DeaTwinError, EquilibriumError, SceneError
 from ..model.scene import Scene
+from ..model.text import one_line
 from ..model.twin import Twin
 from . import output
 from .errors import StudyError
@@ -307,7 +308,7 @@ def _connect(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
         # or a nanny that failed to start its worker
         _close(None, cluster)
         where = f'the Dask scheduler {scheduler!r}' if scheduler is not None else 'the cluster'
-        raise StudyError(f"cannot connect to {where}: {' '.join(str(e).split())[:200]}"
+        raise StudyError(f"cannot connect to {where}: {one_line(e, 200)}"
                          ) from None
     return own, cluster
 
@@ -364,7 +365,7 @@ def _count(directory: str, chunks: int) -> tuple[int, int]:
             t = pq.read_table(path, columns=['ok'])
         except (OSError, ValueError) as e:     # pyarrow's errors are both
             raise StudyError(f"'{path}' is not a readable part file "
-                             f"({' '.join(str(e).split())[:200]})") from None
+                             f"({one_line(e, 200)})") from None
         rows += t.num_rows
         ok += int(np.count_nonzero(t.column('ok').to_numpy(zero_copy_only=False)))
     return rows, ok

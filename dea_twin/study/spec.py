@@ -46,8 +46,10 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..model.errors import SceneError
-from ..model.scene import (KEYS, MAX_SHOWN, Scene, load_scene, read_yaml_document, rule_text,
-                           shown, shown_text)
+from ..model.scene import KEYS, Scene, rule_text
+from ..model.text import MAX_SHOWN, shown, shown_text
+from ..scenefile import load_scene
+from ..yamlio import read_yaml_document
 from .errors import StudyError
 
 KEY_BY_NAME = {k.name: k for k in KEYS}

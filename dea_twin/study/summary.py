@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model.scene import shown
+from ..model.text import shown
 from .errors import StudyError
 from .output import atomic_write, read_results, regular_size
 
