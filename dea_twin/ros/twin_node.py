@@ -35,10 +35,8 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import InvalidHandle, ParameterException
@@ -51,60 +49,22 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from ..model.errors import CommandError, DeaTwinError, SceneError
-from ..model.status import APPROXIMATE
 from ..model.scene import KEY_BY_NAME, KEYS, NODE_NAME, Scene
+from ..model.text import one_line, shown_text
 from ..model import warmup
 from ..model.twin import State, Twin
-from . import convert
-from .params import check_node_scene, descriptor, node_arguments, to_scene_value
-from .timing import BEHIND, Hold, Pace, RateMeter, step_period
+from . import commands, convert
+from .commands import Command
+from .health import Counters, Health, behind, physical, solve_values, time_values
+from .params import (check_node_scene, descriptor, heartbeat_period, node_arguments,
+                     to_scene_value)
+from .timing import Hold, Pace, RateMeter, step_period
 from .topics import CLOCK_QOS, CLOCK_TOPIC, RESET_SERVICE, TOPIC_BY_NAME
 
-# The heartbeat's rate [Hz] must give a timer period rclpy can make and the machine can
-# keep: the bounds of the scene key (at least every 100 s, at most every 1 ms, the
-# command rate the node is built for). Outside them create_timer raises (1e-10 Hz: a
-# period past int64 nanoseconds) or spins (1e12 Hz: a 0 ns period), so the node checks
-# them again itself, before any timer is made.
-PUBLISH_RATE_RANGE = getattr(KEY_BY_NAME['publish_rate'], 'bounds', None) or (1e-2, 1e3)
-# At most this many violations are named in a diagnostics message (all are in 'violations').
-NAMED_VIOLATIONS = 3
 # /diagnostics period [s] (and at once on news): the diagnostic_aggregator's 1 Hz. At
 # publish_rate it went out ~450 times a second at 1 kHz (issue 19), each costing more
 # than a step.
 DIAGNOSTICS_PERIOD = 1.0
-
-
-def heartbeat_period(rate: float) -> float:
-    """The heartbeat period [s] of ``publish_rate`` [Hz]; SceneError outside PUBLISH_RATE_RANGE."""
-    lo, hi = PUBLISH_RATE_RANGE
-    if not lo <= rate <= hi:
-        raise SceneError(f"scene key 'publish_rate': value {rate!r} Hz is outside the "
-                         f"node's heartbeat range [{lo:g}, {hi:g}] Hz")
-    return 1.0 / rate
-
-
-def physical(state: State) -> tuple[bool, tuple[str, ...]]:
-    """(State.physical, State.violations)."""
-    return bool(state.physical), tuple(state.violations)
-
-
-@dataclass
-class Command:
-    """One validated command: activations (N,) and, for a voltage command, voltages (N,)."""
-
-    activation: np.ndarray
-    voltage: np.ndarray | None
-
-
-@dataclass
-class Counters:
-    received: int = 0
-    solved: int = 0          # solves run (ok or not)
-    coalesced: int = 0       # superseded by a newer command before being solved
-    refused: int = 0
-    failed: int = 0          # solves that did not end in a verified equilibrium
-    reconfigured: int = 0
-    resets: int = 0
 
 
 class TwinNode(Node):
@@ -115,31 +75,24 @@ class TwinNode(Node):
         # Guards the twin, the counters and the health under a multi-threaded executor
         # (re-entrant: a callback that holds it publishes, and publishing takes it).
         self._lock = threading.RLock()
-        self._counters = Counters()
-        self._level, self._summary, self._last_error = 'OK', 'reference state solved', ''
+        self._counters, self._health = Counters(), Health()
         self._last_command: Command | None = None
-        self._kind = 'verified'             # of the last state solved
-        self._told = ('OK', 'verified')     # (level, kind) last published in /diagnostics
         self._fqn = self.get_fully_qualified_name()   # e.g. '/left/dea_twin'
-
         scene = self._declare_scene()
-        period = heartbeat_period(scene.publish_rate)
         check_node_scene(scene, bool(self.get_parameter('use_sim_time').value))
-        self._twin = Twin(scene)
-        # Every compiled path a parameter can switch to (fidelity and dynamics levels,
-        # commands by activation and by voltage, the stepper's dense output), loaded
-        # before any subscription: no command or live change waits for a compile
-        # (dea_twin/model/warmup.py; ~2 s from the cache, minutes without one).
-        warmed = warmup.warm()
-        self.get_logger().debug(f'compiled paths ready in {warmed.total:.1f} s')
-        # What exists now (the compiled kernels' objects: ~0.8 million after a fresh
-        # compile) stays out of the garbage collector's full passes: one over them paused
-        # the node for 0.2-0.35 s (measured; 0.03 s with numba's cache warm), long enough
-        # to miss a fifth of a second of heartbeats; after gc.freeze a full pass takes
-        # microseconds.
-        gc.collect()
-        gc.freeze()
+        self._twin = _ready_twin(scene, self.get_logger())
+        self._make_outputs(scene)
+        self._make_inputs()
+        self._make_timers(scene)
+        self._last_solve = self._shown
+        self._health.kind = self._assess(self._shown, 'reference state solved')
+        self._publish_state(self._shown)
+        self.get_logger().info(
+            f'{scene.n} taxels, reference solved in {self._twin.reference.iterations} iterations; '
+            f'commands on {self.resolve_topic_name("~/activation")}')
 
+    def _make_outputs(self, scene: Scene) -> None:
+        """The publishers: /diagnostics, the control and view outputs, /clock."""
         pub = lambda name, t: self.create_publisher(t, name, TOPIC_BY_NAME[name].qos)  # noqa: E731
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray
@@ -159,7 +112,14 @@ class TwinNode(Node):
         )
         self._view = ((pub('~/spacer_poses', PoseArray), convert.pose_array),
                       (pub('~/markers', MarkerArray), convert.markers))
+        self._pub_clock = None      # the twin as the clock source
+        if scene.publish_clock:
+            from rosgraph_msgs.msg import Clock
+            self._clock_msg = Clock
+            self._pub_clock = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
 
+    def _make_inputs(self) -> None:
+        """The command subscriptions, ~/reset and the live parameter changes."""
         qos = TOPIC_BY_NAME['~/activation'].qos
         self._command_subs = {
             '~/activation': self.create_subscription(
@@ -169,31 +129,22 @@ class TwinNode(Node):
             '~/taxel_commands': self.create_subscription(
                 JointState, '~/taxel_commands', self._on_taxel_command, qos),
         }
+        self._reset_service = self.create_service(Trigger, RESET_SERVICE, self._on_reset)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        # The twin in time: the step timer, the held command, the clock it may publish.
+    def _make_timers(self, scene: Scene) -> None:
+        """The heartbeat, view and diagnostics timers, and the twin in time: the held
+        command, the pace of its steps and their timer (:meth:`_configure_stepping`)."""
         self._hold, self._meter, self._pace = Hold(), RateMeter(), Pace()
         self._stepper = None
         self._epoch_ns: int | None = None   # ROS time [ns] of simulated t = 0
-        self._pub_clock = None
-        if scene.publish_clock:
-            from rosgraph_msgs.msg import Clock
-            self._clock_msg = Clock
-            self._pub_clock = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
-
-        self._reset_service = self.create_service(Trigger, RESET_SERVICE, self._on_reset)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._heartbeat = self.create_timer(period, self._on_heartbeat)
+        self._heartbeat = self.create_timer(heartbeat_period(scene.publish_rate),
+                                            self._on_heartbeat)
         self._shown = self._twin.state      # what the heartbeat and the view timer show
         self._viewed: tuple[State | None, float] = (None, 0.0)  # (state, monotonic [s]) last viewed
         self._view_timer = self.create_timer(1.0 / scene.view_rate, self._on_view)
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics)
         self._configure_stepping()
-        self._last_solve = self._shown
-        self._kind = self._assess(self._shown, 'reference state solved')
-        self._publish_state(self._shown)
-        self.get_logger().info(
-            f'{scene.n} taxels, reference solved in {self._twin.reference.iterations} iterations; '
-            f'commands on {self.resolve_topic_name("~/activation")}')
 
     # -- parameters -------------------------------------------------------------
     def _declare_scene(self) -> Scene:
@@ -201,7 +152,7 @@ class TwinNode(Node):
         try:
             self.declare_parameters('', [(k.name, k.default, descriptor(k)) for k in KEYS])
         except ParameterException as e:     # an override outside a descriptor's range
-            raise SceneError(' '.join(str(e).split())[:300]) from None
+            raise SceneError(one_line(e, 300)) from None
         declared = set(self._parameters)
         unknown = sorted(set(getattr(self, '_parameter_overrides', {})) - declared)
         if unknown:
@@ -228,7 +179,7 @@ class TwinNode(Node):
                 rate = self._twin.scene.publish_rate
             except DeaTwinError as e:
                 text = ' '.join(str(e).split())
-                self.get_logger().warning(f'parameter change rejected: {text[:300]}')
+                self.get_logger().warning(f'parameter change rejected: {shown_text(text, 300)}')
                 return SetParametersResult(successful=False, reason=text)
             self._counters.reconfigured += 1
             if rate != old_rate:
@@ -238,7 +189,7 @@ class TwinNode(Node):
             if changes.keys() & {'dynamics', 'time_step', 'real_time_factor'}:
                 self._configure_stepping()
             self._shown = self._last_solve = state
-            self._kind = self._assess(state, f'reconfigured: {", ".join(sorted(changes))}')
+            self._health.kind = self._assess(state, f'reconfigured: {", ".join(sorted(changes))}')
             self._publish_state(state)
         return SetParametersResult(successful=True)
 
@@ -306,12 +257,8 @@ class TwinNode(Node):
                 self._shown = twin.state      # the last good step (published already)
             kind = 'failed'
             if state is not None:
-                before = (self._level, self._summary)
-                kind = self._assess(state, state.message, validity=False)
-                if kind == 'verified' and self._hold.refused and before[0] != 'OK':
-                    # A refusal stays in the diagnostics until a good command is taken,
-                    # as in a static twin; the steps go on with the held command.
-                    self._level, self._summary = before
+                kind = self._logged(self._health.assess_step(state, twin.scene.fidelity,
+                                                             hold.refused))
             first_failure = kind == 'failed' and not hold.failed
             if kind == 'failed':
                 if first_failure:
@@ -321,19 +268,10 @@ class TwinNode(Node):
                     self._last_solve = state
             else:
                 self._last_solve = state
-            news = (self._level, kind) != self._told or first_failure
-            self._kind = kind
+            news = self._health.news(kind) or first_failure
+            self._health.kind = kind
             if news:
                 self._publish_diagnostics(self._last_solve)
-
-    def _held(self) -> dict[str, np.ndarray]:
-        """The held command as Twin.advance takes it (every taxel at 0 when none)."""
-        cmd = self._hold.command
-        if cmd is None:
-            return {'activation': np.zeros(self._twin.scene.n)}
-        if cmd.voltage is not None:
-            return {'voltage': cmd.voltage}
-        return {'activation': cmd.activation}
 
     def _integrate(self, steps: int) -> State | None:
         """``steps`` calls of Twin.advance(time_step), then every good step published
@@ -345,7 +283,8 @@ class TwinNode(Node):
         integrator steps one call over the same time takes (the step's state is
         interpolated in the integrator's step), so the trajectory is the same, and every
         state of the time_step grid exists to be published."""
-        twin, held = self._twin, self._held()
+        twin = self._twin
+        held = commands.held(self._hold.command, twin.scene.n)
         dt = twin.scene.time_step
         start = time.perf_counter()
         made: list[State] = []
@@ -360,7 +299,7 @@ class TwinNode(Node):
         except DeaTwinError as e:     # e.g. an instantaneous pull-in, a massless scene
             self._pace.restart()      # one step at a time up to the failing one
             why = f'step failed: {e}; the previous state stands'
-            self._set_health('ERROR', why, error=why)
+            self._health.set('ERROR', why, error=why)
             self.get_logger().error(why, throttle_duration_sec=1.0)
             return None
         finally:
@@ -408,15 +347,11 @@ class TwinNode(Node):
             self._last_command = None
             self._counters.resets += 1
             self._shown = self._last_solve = state
-            if last is None:
-                dropped = 'no command had been given'
-            elif last.voltage is not None:
-                dropped = f'the last command, voltage {_short(last.voltage)} V, is dropped'
-            else:
-                dropped = f'the last command, activation {_short(last.activation)}, is dropped'
+            dropped = ('no command had been given' if last is None
+                       else f'the last command, {commands.describe(last)}, is dropped')
             what = (f'reset to the reference state (c): every taxel commanded 0, strokes 0; '
                     f'{dropped}; counters kept (reset {self._counters.resets})')
-            self._kind = self._assess(state, what)
+            self._health.kind = self._assess(state, what)
             self._publish_state(state)
         self.get_logger().info(what)
         response.success, response.message = True, what
@@ -450,7 +385,7 @@ class TwinNode(Node):
                     self._take(cmd)
                 else:
                     self._solve(cmd)
-            elif (self._level, self._kind) != self._told:   # only refusals, and they are news
+            elif self._health.news():   # only refusals, and they are news
                 self._publish_diagnostics(getattr(self, '_last_solve', self._shown))
 
     def _serve_lockstep(self, topic: str, msg: Any) -> None:
@@ -463,61 +398,30 @@ class TwinNode(Node):
             self._take(cmd)
         self._advance(1)
 
-    def _parse(self, topic: str, msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
-        """(activation (N,), voltage (N,) or None) of a command message; CommandError if bad."""
+    def _parse(self, topic: str, msg: Any) -> Command:
+        """The validated command of a command message (:mod:`dea_twin.ros.commands`);
+        CommandError if it is bad."""
         twin = self._twin
-        if topic == '~/activation':
-            return twin.command(activation=convert.multiarray_values(msg))
-        if topic == '~/voltage':
-            return twin.command(voltage=convert.multiarray_values(msg))
-        scene = twin.scene
-        kind = scene.command_interface           # 'voltage' (effort) or 'activation' (position)
-        sent = convert.taxel_command(msg, scene.n, kind)
-        idx = np.fromiter(sent.keys(), dtype=np.intp, count=len(sent))
-        vals = np.fromiter(sent.values(), dtype=float, count=len(sent))
-        # What the controller sent is checked alone (the taxels not named at 0), so a
-        # refusal names a value it sent, never one of the last command's.
-        alone = np.zeros(scene.n)
-        alone[idx] = vals
-        checked = twin.command(**{kind: alone})
-        base = self._last_command
-        if len(sent) == scene.n or base is None:
-            return checked
-        if kind == 'activation' and base.voltage is None:
-            a = base.activation.copy()
-            a[idx] = vals
-            combined = {'activation': a}
-        else:
-            # The others keep their voltage (or the voltage equivalent V_full sqrt(a) of
-            # their last activation); an activation sent becomes V_full sqrt(a).
-            v_full = scene.full_activation_voltage
-            v = (base.voltage.copy() if base.voltage is not None
-                 else v_full * np.sqrt(base.activation))
-            v[idx] = vals if kind == 'voltage' else v_full * np.sqrt(vals)
-            combined = {'voltage': v}
-        try:
-            return twin.command(**combined)
-        except CommandError as e:   # only a last command made invalid by a parameter change
-            raise CommandError(f'taxel command: the last command of the taxels not named is '
-                               f'no longer valid ({e})') from None
+        if topic == commands.BY_TAXEL:
+            kind = twin.scene.command_interface   # 'voltage' (effort) or 'activation' (position)
+            sent = convert.taxel_command(msg, twin.scene.n, kind)
+            return commands.merged(twin, kind, sent, self._last_command)
+        return commands.whole(twin, commands.WHOLE[topic], convert.multiarray_values(msg))
 
     def _accept(self, topic: str, msg: Any) -> Command | None:
         """Count and validate one command message; None (counted refused) when it is bad."""
         self._counters.received += 1
         try:
-            a, v = self._parse(topic, msg)
+            self._last_command = self._parse(topic, msg)
         except CommandError as e:
             self._refuse(e)
             return None
-        self._last_command = Command(a, v)
         return self._last_command
 
     def _refuse(self, e: CommandError) -> None:
         self._counters.refused += 1
         self._hold.refused = True
-        self._set_health('ERROR' if self._level == 'ERROR' else 'WARN',
-                         f'command refused: {e}', error=f'command refused: {e}')
-        self.get_logger().warning(f'command refused: {e}', throttle_duration_sec=1.0)
+        self.get_logger().warning(self._health.refuse(e), throttle_duration_sec=1.0)
 
     def _solve(self, cmd: Command) -> None:
         """Solve one validated command, warm-started, and publish what it gives."""
@@ -526,11 +430,11 @@ class TwinNode(Node):
         kind = self._assess(state, f'solved in {state.iterations} iterations')
         if kind == 'failed':
             self._counters.failed += 1
-        self._last_solve, self._kind = state, kind
+        self._last_solve, self._health.kind = state, kind
         # Diagnostics go out with a state when they say something new (another level or
         # kind of state; every snap-through and failure), else at the heartbeat: at a
         # 1 kHz command rate a DiagnosticArray per state would cost more than the solve.
-        news = (self._level, kind) != self._told or kind in ('snap-through', 'failed')
+        news = self._health.news(kind) or kind in ('snap-through', 'failed')
         if kind == 'failed':
             self._publish_diagnostics(state)
         else:
@@ -539,43 +443,18 @@ class TwinNode(Node):
             self._shown = state
             self._publish_state(state, diagnostics=news)
 
-    def _assess(self, state: State, ok_summary: str, validity: bool = True) -> str:
-        """Set the health for a state; returns its kind: 'verified', 'snap-through',
-        'non-physical', 'approximate' or 'failed'. ``ok_summary`` says what gave a
-        verified state. ``validity`` False leaves the physical-validity rules for when
-        the state is published (a twin in time steps many states per published one)."""
-        if state.ok:
-            kind, level, summary = 'verified', 'OK', ok_summary
-            if state.snap is not None:
-                kind, summary = 'snap-through', (f'snap-through: the spacers jumped '
-                                                 f'{state.snap.jump * 1e3:.3g} mm to another '
-                                                 'stable branch')
-        elif state.status in APPROXIMATE:
-            kind, level = 'approximate', 'WARN'
-            summary = (f'not a verified equilibrium: {state.message} '
-                       f"(fidelity '{self._twin.scene.fidelity}')")
-        else:
-            why = f'solve failed ({state.status}): {state.message}; the previous state stands'
-            self._set_health('ERROR', why, error=why)
-            self.get_logger().error(why, throttle_duration_sec=1.0)
-            return 'failed'
-        ok_physical, violations = physical(state) if validity else (True, ())
-        if not ok_physical:
-            # Shown (it is the model's answer) but never as a plain good state.
-            named = '; '.join(violations[:NAMED_VIOLATIONS])
-            more = len(violations) - NAMED_VIOLATIONS
-            summary = (f'non-physical state ({len(violations)} violations: {named}'
-                       + (f'; and {more} more' if more > 0 else '') + f'); {summary}')
-            kind, level = ('non-physical' if kind != 'approximate' else kind), 'WARN'
-        self._set_health(level, summary)
+    def _assess(self, state: State, ok_summary: str) -> str:
+        """Set the health for a state (:meth:`Health.assess`, ``ok_summary`` saying what
+        gave a verified state); returns its kind."""
+        return self._logged(self._health.assess(state, ok_summary, self._twin.scene.fidelity))
+
+    def _logged(self, kind: str) -> str:
+        """``kind``, a failure's health logged as an error."""
+        if kind == 'failed':
+            self.get_logger().error(self._health.summary, throttle_duration_sec=1.0)
         return kind
 
     # -- output ---------------------------------------------------------------------
-    def _set_health(self, level: str, summary: str, error: str | None = None) -> None:
-        self._level, self._summary = level, summary
-        if error is not None:
-            self._last_error = error
-
     def _on_heartbeat(self) -> None:
         """A static twin re-sends its control outputs at publish_rate; a twin in time
         publishes each step once, as it makes it (a re-sent state would repeat a stamp)."""
@@ -597,8 +476,9 @@ class TwinNode(Node):
         costs less than the check), so a non-physical state is flagged, never plain."""
         with self._lock:
             state = self._shown
-            if self._dynamic and self._kind == 'verified' and not physical(state)[0]:
-                self._kind = self._assess(state, self._summary)
+            health = self._health
+            if self._dynamic and health.kind == 'verified' and not physical(state)[0]:
+                health.kind = self._assess(state, health.summary)
             now = time.monotonic()
             last, when = self._viewed
             if state is last and now - when < 1.0 / self._twin.scene.publish_rate:
@@ -637,47 +517,26 @@ class TwinNode(Node):
             self._publish_diagnostics(getattr(self, '_last_solve', state))
 
     def _publish_diagnostics(self, state: State) -> None:
+        """The twin's DiagnosticStatus of a state (:mod:`dea_twin.ros.health`); a twin in
+        time that falls behind the factor asked says so (and logs it)."""
         with self._lock:
-            c = self._counters
-            ok_physical, violations = physical(state)
-            values = {
-                'converged': state.converged, 'stable': state.stable,
-                'iterations': state.iterations, 'residual': f'{state.residual:.6g}',
-                'solve_time': f'{state.solve_time:.6g}', 'status': state.status,
-                'commands_received': c.received, 'commands_solved': c.solved,
-                'commands_coalesced': c.coalesced, 'commands_refused': c.refused,
-                'solves_failed': c.failed, 'reconfigured': c.reconfigured,
-                'snap_throughs': len(self._twin.events),
-                'resets': c.resets,
-                'physical': ok_physical,
-                'violations': '; '.join(violations),
-                'command_interface': self._twin.scene.command_interface,
-                'last_error': self._last_error,
-            }
-            level, summary = self._level, self._summary
+            twin, health = self._twin, self._health
+            values = solve_values(state, self._counters, len(twin.events),
+                                  twin.scene.command_interface, health.last_error)
+            late = None
             if self._dynamic:
-                scene, hold = self._twin.scene, self._hold
+                scene = twin.scene
                 achieved = self._meter.factor()
-                values.update({
-                    'dynamics': scene.dynamics, 'sim_time': f'{self._twin.state.t:.9f}',
-                    'command_time': '' if hold.since is None else f'{hold.since:.9f}',
-                    'real_time_factor': '' if achieved is None else f'{achieved:.4g}',
-                })
-                wanted = scene.real_time_factor
-                if (achieved is not None and wanted > 0 and achieved < BEHIND * wanted
-                        and not scene.lockstep):
-                    # Never behind silently: simulated time runs slower (every step is
-                    # still published), and the log says so too.
-                    behind = (f'behind: achieved real-time factor {achieved:.3g} of '
-                              f'{wanted:g} asked (time_step {scene.time_step:g} s)')
-                    summary = f'{behind}; {summary}'
-                    level = 'WARN' if level == 'OK' else level
-                    self.get_logger().warning(f'{behind}: simulated time runs slower, no '
+                values.update(time_values(scene.dynamics, twin.state.t, self._hold.since,
+                                          achieved))
+                # Never behind silently: simulated time runs slower (every step is
+                # still published), and the log says so too.
+                late = behind(achieved, scene.real_time_factor, scene.time_step,
+                              bool(scene.lockstep))
+                if late is not None:
+                    self.get_logger().warning(f'{late}: simulated time runs slower, no '
                                               'step is skipped', throttle_duration_sec=5.0)
-            # The health told, not the level shown: 'behind' raises the level shown to
-            # WARN without being news, else every batch after it would be news (a
-            # DiagnosticArray per step at 1 kHz, which made the node fall further behind).
-            self._told = (self._level, self._kind)
+            level, summary = health.report(late)
         stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(convert.diagnostics(f'{self._fqn}: twin', level, summary,
                                                    values, stamp, hardware_id=self._fqn))
@@ -688,11 +547,24 @@ class TwinNode(Node):
             return Counters(**vars(self._counters))
 
 
-def _short(values: np.ndarray, limit: int = 8) -> str:
-    """A command for a message: the list for a few taxels, else its range."""
-    if len(values) <= limit:
-        return str(np.round(values, 6).tolist())
-    return f'in [{values.min():.6g}, {values.max():.6g}] over {len(values)} taxels'
+def _ready_twin(scene: Scene, logger: Any) -> Twin:
+    """The twin of ``scene`` (its reference state solved) with every compiled path loaded.
+
+    Every compiled path a parameter can switch to (fidelity and dynamics levels,
+    commands by activation and by voltage, the stepper's dense output) is loaded before
+    any subscription: no command or live change waits for a compile
+    (dea_twin/model/warmup.py; ~2 s from the cache, minutes without one). What exists
+    then (the compiled kernels' objects: ~0.8 million after a fresh compile) stays out of
+    the garbage collector's full passes: one over them paused the node for 0.2-0.35 s
+    (measured; 0.03 s with numba's cache warm), long enough to miss a fifth of a second
+    of heartbeats; after gc.freeze a full pass takes microseconds.
+    """
+    twin = Twin(scene)
+    warmed = warmup.warm()
+    logger.debug(f'compiled paths ready in {warmed.total:.1f} s')
+    gc.collect()
+    gc.freeze()
+    return twin
 
 
 def _queued(sub: Subscription) -> Iterator[Any]:

@@ -391,7 +391,7 @@ def test_non_physical_state_is_published_flagged(procs, probe, tmp_path):
 
 def test_the_heartbeat_guard_refuses_what_create_timer_cannot_take():
     import pytest
-    from dea_twin.ros.twin_node import PUBLISH_RATE_RANGE, heartbeat_period
+    from dea_twin.ros.params import PUBLISH_RATE_RANGE, heartbeat_period
     lo, hi = PUBLISH_RATE_RANGE
     assert heartbeat_period(50.0) == 0.02 and heartbeat_period(hi) == 1.0 / hi
     for rate in (1e-10, lo / 2, hi * 2, 1e12, float('nan')):
