@@ -3,7 +3,7 @@
 SCENE means "this twin is SCENE", whatever name or namespace the node ends with:
 the ROS arguments are read first for the node's final full name (``-r __ns:=/left``,
 ``-r __node:=twin2``), SCENE's node block is picked for that name as
-:func:`dea_twin.model.scene.select_block` says, and ``-p KEY:=VALUE`` of a scene key
+:func:`dea_twin.scenefile.select_block` says, and ``-p KEY:=VALUE`` of a scene key
 is validated with it. The node then gets a parameters file written here from the
 validated values (one ``/**`` block, every value typed as its key wants), never
 SCENE itself: rcl's YAML parser reads what ``load_scene`` accepted, and nothing

@@ -261,7 +261,7 @@ def load_study(path: str | os.PathLike) -> Study:
     path = os.fspath(path)
     try:
         # The scene files' reading: size, encoding, nesting, duplicate keys and aliases
-        # bounded and refused the same way (dea_twin.model.scene.read_yaml).
+        # bounded and refused the same way (dea_twin.yamlio.read_yaml).
         text, doc = read_yaml_document(path, 'study file')
     except SceneError as e:
         raise StudyError(str(e)) from None
