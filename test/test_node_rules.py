@@ -16,8 +16,8 @@ import pytest
 import dea_twin
 from dea_twin.model.errors import CommandError
 from dea_twin.model.status import APPROXIMATE, Status
+from dea_twin.model.command import Command
 from dea_twin.ros import commands, health
-from dea_twin.ros.commands import Command
 from dea_twin.ros.timing import BEHIND
 
 
@@ -50,7 +50,7 @@ def test_topics_name_what_they_carry():
 
 def test_a_merge_keeps_the_taxels_not_named(twin):
     v_full = twin.scene.full_activation_voltage
-    last_a = Command(np.array([0.2, 0.4, 0.6]), None)
+    last_a = Command.of(twin.scene, activation=[0.2, 0.4, 0.6])
     # activation over an activation: the others keep theirs
     c = commands.merged(twin, 'activation', {1: 0.9}, last_a)
     assert c.voltage is None and np.array_equal(c.activation, [0.2, 0.9, 0.6])
@@ -70,25 +70,25 @@ def test_a_merge_keeps_the_taxels_not_named(twin):
 
 
 def test_a_merge_refuses_what_was_sent_by_its_own_value(twin):
-    last = Command(np.array([0.2, 0.4, 0.6]), None)
+    last = Command.of(twin.scene, activation=[0.2, 0.4, 0.6])
     with pytest.raises(CommandError, match='taxel 2 value 1.5'):
         commands.merged(twin, 'activation', {1: 1.5}, last)
-    # a last command a parameter change made invalid (here: built past max_voltage)
-    stale = Command(np.array([1.0, 0.0, 0.0]), np.array([9000.0, 0.0, 0.0]))
+    # a last command a parameter change made invalid (here: past this scene's max_voltage)
+    stale = Command.of(dea_twin.load_scene(None, max_voltage=10000.0), voltage=[9000.0, 0, 0])
     with pytest.raises(CommandError, match='taxels not named is no longer valid'):
         commands.merged(twin, 'voltage', {1: 100.0}, stale)
 
 
-def test_held_and_described():
+def test_held_and_described(twin):
     zeros = commands.held(None, 4)
     assert list(zeros) == ['activation'] and np.array_equal(zeros['activation'], np.zeros(4))
-    a = Command(np.array([0.0, 1.0, 0.0]), None)
-    v = Command(np.array([0.0, 0.1, 0.0]), np.array([0.0, 3000.0, 0.0]))
+    a = Command.of(twin.scene, activation=[0.0, 1.0, 0.0])
+    v = Command.of(twin.scene, voltage=[0.0, 3000.0, 0.0])
     assert commands.held(a, 3)['activation'] is a.activation
-    assert list(commands.held(v, 3)) == ['voltage']
+    assert list(commands.held(v, 3)) == ['voltage'] and commands.held(v, 3)['voltage'] is v.voltage
     assert commands.describe(v) == 'voltage [0.0, 3000.0, 0.0] V'
     assert commands.describe(a) == 'activation [0.0, 1.0, 0.0]'
-    many = Command(np.linspace(0, 1, 20), None)
+    many = Command.of(dea_twin.load_scene(None, taxels=20), activation=np.linspace(0, 1, 20))
     assert commands.describe(many) == 'activation in [0, 1] over 20 taxels'
 
 

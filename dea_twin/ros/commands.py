@@ -8,17 +8,18 @@ the field the scene's ``command_interface`` names (effort = voltage [V], positio
 activation [0, 1]); the taxels it does not name keep their last command. What the
 controller sent is checked alone first (the taxels not named at 0), so a refusal names
 a value it sent, never one of the last command's; then the merged command is checked.
-Every check is the twin's own (:meth:`dea_twin.Twin.command`), so a command is refused
-with the same message whether it comes from ROS or from Python.
+Every check is the twin's own (:meth:`dea_twin.Twin.command`, which builds the model's
+one validated :class:`~dea_twin.model.command.Command`), so a command is refused with
+the same message whether it comes from ROS or from Python.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.command import Command
 from ..model.errors import CommandError
 from ..model.text import values_text
 from ..model.twin import Twin
@@ -29,18 +30,10 @@ WHOLE = {'~/activation': 'activation', '~/voltage': 'voltage'}
 BY_TAXEL = '~/taxel_commands'
 
 
-@dataclass(frozen=True)
-class Command:
-    """One validated command: activations (N,) and, for a voltage command, voltages (N,) [V]."""
-
-    activation: np.ndarray
-    voltage: np.ndarray | None
-
-
 def whole(twin: Twin, kind: str, values: np.ndarray) -> Command:
     """The command ``kind`` ('activation' or 'voltage') of ``values`` (N,) for every
     taxel, checked by the twin; CommandError naming the fault."""
-    return Command(*twin.command(**{kind: values}))
+    return twin.command(**{kind: values})
 
 
 def merged(twin: Twin, kind: str, sent: Mapping[int, float], last: Command | None) -> Command:
@@ -69,7 +62,7 @@ def merged(twin: Twin, kind: str, sent: Mapping[int, float], last: Command | Non
         v[idx] = vals if kind == 'voltage' else v_full * np.sqrt(vals)
         combined = {'voltage': v}
     try:
-        return Command(*twin.command(**combined))
+        return twin.command(**combined)
     except CommandError as e:   # only a last command made invalid by a parameter change
         raise CommandError(f'taxel command: the last command of the taxels not named is '
                            f'no longer valid ({e})') from None
@@ -80,9 +73,7 @@ def held(command: Command | None, n: int) -> dict[str, np.ndarray]:
     0 when None)."""
     if command is None:
         return {'activation': np.zeros(n)}
-    if command.voltage is not None:
-        return {'voltage': command.voltage}
-    return {'activation': command.activation}
+    return command.kwargs()
 
 
 def describe(command: Command) -> str:

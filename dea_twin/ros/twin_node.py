@@ -48,13 +48,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from ..model.command import Command
 from ..model.errors import CommandError, DeaTwinError, SceneError
 from ..model.scene import KEY_BY_NAME, KEYS, NODE_NAME, Scene
 from ..model.text import one_line, shown_text
 from ..model import warmup
 from ..model.twin import State, Twin
 from . import commands, convert
-from .commands import Command
 from .health import Counters, Health, behind, physical, solve_values, time_values
 from .params import (check_node_scene, descriptor, heartbeat_period, node_arguments,
                      to_scene_value)
@@ -425,7 +425,7 @@ class TwinNode(Node):
 
     def _solve(self, cmd: Command) -> None:
         """Solve one validated command, warm-started, and publish what it gives."""
-        state = self._twin.follow(cmd.activation, cmd.voltage)
+        state = self._twin.follow(cmd)
         self._counters.solved += 1
         kind = self._assess(state, f'solved in {state.iterations} iterations')
         if kind == 'failed':
