@@ -47,8 +47,10 @@ import numpy as np
 
 from ..model.command import Command
 from ..model.errors import CommandError, SceneError
-from ..model.scene import (KEYS, MAX_SHOWN, Scene, load_scene, read_yaml_document, rule_text,
-                           shown, shown_text)
+from ..model.scene import KEYS, Scene, rule_text
+from ..model.text import MAX_SHOWN, shown, shown_text
+from ..scenefile import load_scene
+from ..yamlio import read_yaml_document
 from .errors import StudyError
 
 KEY_BY_NAME = {k.name: k for k in KEYS}
@@ -263,7 +265,7 @@ def load_study(path: str | os.PathLike) -> Study:
     path = os.fspath(path)
     try:
         # The scene files' reading: size, encoding, nesting, duplicate keys and aliases
-        # bounded and refused the same way (dea_twin.model.scene.read_yaml).
+        # bounded and refused the same way (dea_twin.yamlio.read_yaml).
         text, doc = read_yaml_document(path, 'study file')
     except SceneError as e:
         raise StudyError(str(e)) from None
