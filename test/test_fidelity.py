@@ -7,6 +7,7 @@ from helpers import assert_allclose, assert_verified_minimum
 from dea_twin.model import fidelity, kernels
 from dea_twin.model.scene import load_scene
 from dea_twin.model.solver import minimize
+from dea_twin.model.status import Status
 from dea_twin.model.twin import Twin
 from dea_twin.model.activation import effective_de_stiffness
 from dea_twin.model.energy import Energy
@@ -85,7 +86,7 @@ def test_fast_path_falls_back_on_hard_starts():
     m = fidelity._model(twin.geometry, energy)
     status = kernels.newton_solve(energy, twin.geometry.q_flat, m.s, m.energy, m.norm_scale,
                                   1e-10, 100, 0.25)[0]
-    assert status != kernels.CONVERGED
+    assert status != Status.CONVERGED
     r = fidelity.solve_full(energy, twin.reference.q, tol=1e-10, max_iter=100, max_step=0.25)
     assert r.ok and r.error_estimate <= 1e-10 * m.length
 

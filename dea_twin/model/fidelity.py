@@ -154,7 +154,7 @@ def solve_command(system, activation: np.ndarray, voltage: np.ndarray | None, q0
     if a.shape != (scene.n,):
         system.energy(activation, voltage)        # raises ValueError
     fast = kernels.newton_solve_command(c, a, q0, tol, max_iter, max_step)
-    if fast[0] == kernels.SOFTENED_AWAY:
+    if fast[0] == Status.SOFTENED_AWAY:
         system.energy(activation, voltage)        # raises PullInError, named
     return _fast_result(fast, m, t0, lambda: system.energy(activation, voltage), q0, tol,
                         max_iter, max_step)

@@ -18,7 +18,7 @@ overhead of the batched numpy path) and ~10x at N = 10 000.
 with the project's arc step and banded Cholesky, judged by exactly the
 solver's convergence certificate (an unshifted Cholesky factor of the scaled
 Hessian at the returned point and a largest Newton correction <= tol). It gives
-up (status FALLBACK) on anything a trust region is needed for: an indefinite
+up (Status.FALLBACK) on anything a trust region is needed for: an indefinite
 Hessian, a step longer than ``max_step``, a step that raises V past its
 rounding level, the iteration limit. The caller then runs
 :func:`dea_twin.model.solver.minimize`; so the fast path never changes *which*
@@ -39,25 +39,28 @@ import threading
 
 import numpy as np
 
-try:  # numba is optional: the numpy path is always there
-    import numba
-    from numba import literal_unroll, njit
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba
-    numba = None
-    HAVE_NUMBA = False
+from .jit import (BORROWED_OPTIONS, FASTMATH, HAVE_NUMBA, JIT_OPTIONS,  # noqa: F401
+                  jit_borrowed, jit_inline)
+from .jit import jit as _jit
+from .jit import jit_fast as _jit_fast
+from .jit import jit_fast_borrowed as _jit_fast_borrowed
 
+try:  # numba is optional: the numpy path is always there
+    from numba import literal_unroll
+except ImportError:  # pragma: no cover - exercised only without numba
     def literal_unroll(values):
         return values
+
+from .status import Status
 
 BACKENDS = ('numpy', 'numba')
 _backend = os.environ.get('DEA_TWIN_BACKEND', 'numba' if HAVE_NUMBA else 'numpy')
 if _backend not in BACKENDS or (_backend == 'numba' and not HAVE_NUMBA):
     _backend = 'numpy'
 
-# Status codes of newton_solve (CONVERGED matches solver.CONVERGED); SOFTENED_AWAY: the
-# command of newton_solve_command leaves a DE without stiffness (s a_i >= 1), not solved.
-CONVERGED, FALLBACK, NOT_FINITE, SOFTENED_AWAY = 0, -1, 4, -2
+# newton_solve's status is one of the table of status.py (an int: see there): CONVERGED,
+# NOT_FINITE, FALLBACK (the trust region decides), SOFTENED_AWAY (newton_solve_command's
+# command leaves a DE without stiffness, s a_i >= 1: not solved).
 NO_PINS = np.empty(0, dtype=np.int64)
 # Read-only, as numba freezes it where a compiled caller names it: every pins array
 # (this one and fidelity's mirror pins) then has one type, so the Newton kernels compile
@@ -191,8 +194,8 @@ def newton_solve_command(constants: np.ndarray, activation: np.ndarray, q0: np.n
     section 4): the energy of System.energy for the command. constants: of
     :func:`command_constants`; activation: (N,) of its N taxels.
 
-    Returns newton_solve's tuple; status SOFTENED_AWAY, with nothing solved, when some
-    drop a_i >= 1 (or is NaN).
+    Returns newton_solve's tuple; status Status.SOFTENED_AWAY, with nothing solved,
+    when some drop a_i >= 1 (or is NaN).
     """
     n = 9 * activation.shape[0] - 2
     q = np.empty(n)
@@ -261,47 +264,7 @@ def _scratch(n: int) -> tuple:
     return buf
 
 
-# error_model='numpy': a division by zero gives inf or nan, as in numpy, instead of
-# raising; the kernels check finiteness themselves (a raise path also costs the
-# reference-count pruning below).
-JIT_OPTIONS = dict(cache=True, nogil=True, error_model='numpy')
-# The hot kernels allocate nothing and keep no array beyond the call, so they are
-# compiled without numba's reference counting (its nopython target's ``_nrt`` flag): each
-# array they use is owned by their caller for the whole call. With it, every such call
-# made an atomic increment and decrement of every array it touched, numba's pruning
-# pass removing them only in a function without calls, views or early returns: measured
-# 25 % of all samples of an integration (perf: the two instructions after ``lock incq``
-# and ``lock decq``), 75 ns against 10 ns for a six-array loop. A kernel compiled so
-# cannot allocate (numba refuses at compile time). ``_nrt`` is a private option of numba
-# (the version is pinned in requirements.txt; test_kernels checks that it is honoured).
-BORROWED_OPTIONS = dict(JIT_OPTIONS, _nrt=False)
-
-
-def _jit(f):
-    return njit(fastmath=False, **JIT_OPTIONS)(f) if HAVE_NUMBA else f
-
-
-def jit_borrowed(f):
-    """A kernel that allocates nothing, compiled without reference counting (above)."""
-    return njit(fastmath=False, **BORROWED_OPTIONS)(f) if HAVE_NUMBA else f
-
-
-FASTMATH = {'reassoc', 'contract', 'nsz', 'arcp'}
-
-
-def _jit_fast(f):
-    """Reassociation allowed (vectorised dot products; no NaN/inf assumptions)."""
-    return njit(fastmath=FASTMATH, **JIT_OPTIONS)(f) if HAVE_NUMBA else f
-
-
-def _jit_fast_borrowed(f):
-    """:func:`_jit_fast` for a kernel that allocates nothing (as :func:`jit_borrowed`)."""
-    return njit(fastmath=FASTMATH, **BORROWED_OPTIONS)(f) if HAVE_NUMBA else f
-
-
-def jit_inline(f):
-    """A small kernel inlined where it is called (numba IR inlining, no call overhead)."""
-    return njit(inline='always', **JIT_OPTIONS)(f) if HAVE_NUMBA else f
+# The decorators (_jit, jit_borrowed, jit_inline, ...) and their options: dea_twin.model.jit.
 
 
 # The five two-point elements of a taxel (S_i1, DE_i1, DE_i2, S_i2, B_i): the local x slot
@@ -735,12 +698,12 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
     V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band, sc)
     evaluations = 1
     iterations = 0
-    status = -1
+    status = Status.FALLBACK.value
     pn = np.inf
     out[4] = np.inf
     while True:
         if not np.isfinite(V):
-            status = 4
+            status = Status.NOT_FINITE.value
             break
         for j in range(n):
             gz[j] = g[j] * s[j] / e_ref
@@ -758,12 +721,12 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
             p2 += p[j] * p[j]
             gmax = max(gmax, abs(gz[j]))
         if not np.isfinite(pn):
-            status = 4
+            status = Status.NOT_FINITE.value
             break
         if evaluations == 1:
             out[4] = pn                            # the first Newton correction, at q0
         if pn <= tol:
-            status = 0
+            status = Status.CONVERGED.value
             break
         if iterations >= max_iter or norm_scale * np.sqrt(p2) > max_step:
             break
@@ -783,7 +746,7 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         g, g_try = g_try, g
         V = V_try
         band, b_try = b_try, band
-    if status != 0:     # converged: gz and Hz are those at q; else band may be factorised
+    if status != Status.CONVERGED:  # converged: gz, Hz are those at q; else band may be factorised
         if np.isfinite(V):
             _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band,
                       sc)
@@ -1013,7 +976,7 @@ def _newton_command(a, C, q0, q, tol, max_iter, max_step, work, Hz):
     """k = the template's stiffness table with its DE columns softened by the activations
     a (:func:`soften`, from the table's own DE column), in the tail of ``work`` (see
     _work), then :func:`_newton_short` with it (no pins); C: of :func:`command_constants`.
-    -2 (SOFTENED_AWAY) without a solve when some drop a_i >= 1."""
+    Status.SOFTENED_AWAY without a solve when some drop a_i >= 1."""
     N = a.shape[0]
     n = q.shape[0]
     T = C[:11 * N].reshape((N, 11))
@@ -1031,7 +994,7 @@ def _newton_command(a, C, q0, q, tol, max_iter, max_step, work, Hz):
         for t in range(5):
             k[i, t] = k0[i, t]
     if not _soften(k, k0[:, 1], drop, a) < 1.0:
-        return -2
+        return Status.SOFTENED_AWAY.value
     return _newton_short(q0, q, k, T, s, gg, clamp, NO_PINS, e_ref,
                          norm_scale, tol, max_iter, max_step, has_frame, has_gravity, work,
                          Hz)
