@@ -6,8 +6,9 @@ import numpy as np
 import numpy.testing as npt
 
 from dea_twin.model.activation import effective_de_stiffness
-from dea_twin.model.energy import Energy, band_to_dense
-from dea_twin.model.solver import Scaling
+from dea_twin.model.energy import Energy
+from dea_twin.model.linalg import band_to_dense
+from dea_twin.model.trust_region import Scaling
 
 RTOL = 1e-7
 ATOL = 0.0

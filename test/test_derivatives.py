@@ -5,10 +5,11 @@ import pytest
 from helpers import assert_allclose, rng
 
 from dea_twin.model import kernels
-from dea_twin.model.energy import Energy, band_to_dense
+from dea_twin.model.energy import Energy
+from dea_twin.model.linalg import band_to_dense
 from dea_twin.model.geometry import Geometry
 from dea_twin.model.scene import load_scene
-from dea_twin.model.solver import Scaling
+from dea_twin.model.trust_region import Scaling
 
 CASES = {
     'nominal': {},

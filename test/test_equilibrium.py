@@ -7,7 +7,8 @@ from helpers import assert_allclose, assert_verified_minimum, rng
 import dea_twin
 from dea_twin.model.activation import effective_de_stiffness
 from dea_twin.model.energy import Energy
-from dea_twin.model.solver import MAX_ITERATIONS, minimize
+from dea_twin.model.status import Status
+from dea_twin.model.trust_region import minimize
 
 K_S = 19600.0
 
@@ -100,7 +101,7 @@ def test_iteration_limit_is_reported_not_hidden():
     energy = Energy(twin.geometry, effective_de_stiffness(np.zeros(3), scene))
     result = minimize(energy, twin.geometry.q_flat, max_iter=2)
     assert not result.converged and not result.ok
-    assert result.status == MAX_ITERATIONS and 'iteration limit' in result.message
+    assert result.status == Status.MAX_ITERATIONS and 'iteration limit' in result.message
 
 
 def test_solver_leaves_a_symmetric_saddle():

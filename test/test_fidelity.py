@@ -6,7 +6,7 @@ from helpers import assert_allclose, assert_verified_minimum
 
 from dea_twin.model import fidelity, kernels
 from dea_twin.model.scene import load_scene
-from dea_twin.model.solver import minimize
+from dea_twin.model.trust_region import minimize
 from dea_twin.model.status import Status
 from dea_twin.model.twin import Twin
 from dea_twin.model.activation import effective_de_stiffness

@@ -10,7 +10,7 @@ from scipy.optimize import brentq
 
 import dea_twin
 from dea_twin.model.continuation import BIFURCATION, FOLD, PULL_IN, trace
-from dea_twin.model.solver import minimize
+from dea_twin.model.trust_region import minimize
 
 MASSLESS = dict(taxels=1, gravity=0.0, de_mass=0.0, silicone_mass=0.0, spacer_mass=0.0)
 

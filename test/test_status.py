@@ -14,8 +14,8 @@ from dea_twin.model.activation import effective_de_stiffness
 from dea_twin.model.energy import Energy
 from dea_twin.model.scene import load_scene
 from dea_twin.model.status import APPROXIMATE, FAILURES, HANDOVERS, MESSAGES, Status
-from dea_twin.model.solver import Scaling
 from dea_twin.model.system import System
+from dea_twin.model.trust_region import Scaling
 
 # What recordings, study outputs and `dea-twin solve --json` store (int and name).
 RECORDED = {'CONVERGED': 0, 'MAX_ITERATIONS': 1, 'STEP_TOO_SMALL': 2, 'SADDLE': 3,

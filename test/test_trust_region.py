@@ -2,14 +2,15 @@
 compiled (issue 12 item 2), and the warm update's lean path (item 3).
 
 Independent references: dense ``scipy.linalg.eigh`` (the exact More-Sorensen solution of
-the subproblem), LAPACK's banded Cholesky, the numpy backend of the energy.
+the subproblem), LAPACK's banded Cholesky, the numpy backend of the energy. (The compiled
+factors themselves: test_linalg.py.)
 """
 
 import numpy as np
 import pytest
 from scipy.linalg import cho_solve_banded, eigh
 
-from dea_twin.model import kernels, solver
+from dea_twin.model import kernels, linalg, trust_region
 from dea_twin.model.energy import Energy
 from dea_twin.model.errors import CommandError, PullInError
 from dea_twin.model.scene import load_scene
@@ -76,8 +77,8 @@ def test_step_is_the_exact_solution_for_its_own_radius(backend):
                  (H0 + 0.03 * np.eye(n), 0.05), (_random_banded(n, rng, 12.0), 0.3)]
         for H, radius in cases:
             band = _band(H)
-            R = solver.positive_definite_factor(band)
-            p = solver.trust_region_step(band, g, radius, ns, R, memory=memory)
+            R = linalg.positive_definite_factor(band)
+            p = trust_region.trust_region_step(band, g, radius, ns, R, memory=memory)
             pn = float(np.linalg.norm(p))
             assert abs(pn - radius) <= 0.1 * radius + 1e-12 or (R is not None and pn < radius)
             exact = _exact_step(H, g, pn)
@@ -102,7 +103,7 @@ def test_hard_case_reaches_the_radius_along_the_lowest_mode():
     g -= (V[:, 0] @ g) * V[:, 0]
     c = V.T @ g
     radius = 2.0 * float(np.linalg.norm(c[1:] / (w[1:] - w[0])))   # beyond p(-lambda_min)
-    p = solver.trust_region_step(_band(H), g, radius, 1.0, None)
+    p = trust_region.trust_region_step(_band(H), g, radius, 1.0, None)
     assert abs(np.linalg.norm(p) - radius) <= 0.1 * radius
     p0 = -V[:, 1:] @ (c[1:] / (w[1:] - w[0]))
     tau = np.sqrt(radius**2 - p0 @ p0)
@@ -115,34 +116,12 @@ def test_hard_case_reaches_the_radius_along_the_lowest_mode():
 
 
 @needs_numba
-@pytest.mark.parametrize('n', [5, 11, 200])
-def test_compiled_shifted_factor_matches_lapack(n):
-    """kernels.band_factor: the same positive-definiteness verdict as LAPACK (with the
-    pivot floor) on both sides of -lambda_min, and the same solves and |R^-T b|^2."""
-    rng = np.random.default_rng(n)
-    H = _random_banded(n, rng)
-    lam = np.linalg.eigvalsh(H)[0]
-    band = _band(H)
-    T = np.ascontiguousarray(band.T)
-    b = rng.standard_normal(n)
-    for shift in (-lam - 1e-6, -lam + 1e-6, -lam + 1.0):
-        F = kernels.band_factor(T, shift)
-        R = solver.positive_definite_factor(band, shift)
-        assert (F is None) == (R is None) == (shift < -lam)
-        if F is not None:
-            x = cho_solve_banded((R, False), b)
-            assert np.allclose(F.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
-            assert F.inverse_norm2(b) == pytest.approx(b @ x, rel=1e-8)
-
-
-@needs_numba
 def test_small_helpers_against_numpy():
     rng = np.random.default_rng(0)
     a, b, w = rng.standard_normal((3, 50))
     assert kernels.bounds(a) == (a.min(), a.max())
     assert all(np.isnan(kernels.bounds(np.array([0.0, np.nan, 1.0]))))
     assert kernels.largest_move(a, b, np.abs(w)) == np.max(np.abs(a - b) * np.abs(w))
-    assert kernels.dot(a, b) == pytest.approx(a @ b, rel=1e-12)
     k = rng.uniform(1, 2, (50, 5))
     de, act = rng.uniform(1e3, 2e3, 50), rng.uniform(0, 1, 50)
     k0 = k.copy()
@@ -201,10 +180,10 @@ def _certified_by_lapack(scene, q) -> None:
     try:
         system = System(scene)
         energy = system.energy(np.zeros(scene.n))
-        sc = solver.Scaling(energy)
+        sc = trust_region.Scaling(energy)
         _, g, band = energy.evaluate(q)
         Hz = band * sc.band_scale
-        R = solver.positive_definite_factor(Hz)
+        R = linalg.positive_definite_factor(Hz)
         assert R is not None
         dz = cho_solve_banded((R, False), -sc.gradient(g))
         assert np.max(np.abs(dz)) <= 10 * scene.solver_tolerance
@@ -223,8 +202,8 @@ def test_cold_start_reaches_the_state_of_the_old_mechanism(n, prestretch, monkey
     scene = load_scene(None, taxels=n, prestretch=pre, gravity=0.0)
     fast = Twin(scene).reference
     assert fast.ok and fast.physical
-    step = solver.trust_region_step
-    monkeypatch.setattr(solver, 'trust_region_step',
+    step = trust_region.trust_region_step
+    monkeypatch.setattr(trust_region, 'trust_region_step',
                         lambda *args, memory=None, **kw: step(*args, **kw))
     old = kernels.set_backend('numpy')
     try:
@@ -253,22 +232,22 @@ def test_soft_mode_below_the_rounding_of_v_converges():
     small trust radius lower V but raise the largest gradient entry: judged by that, each
     was rejected and the radius collapsed (STEP_TOO_SMALL, Newton correction ~1e-3); judged
     by the trapezoid estimate of the decrease from the gradients, it converges in ~10."""
-    from dea_twin.model.energy import band_to_dense
+    from dea_twin.model.linalg import band_to_dense
     scene = load_scene(None, prestretch=-0.2)
     system = System(scene)
     d_b = np.full(scene.n, scene.bias_anchor_depth)
     lam = 0.125
     energy = system.energy(np.zeros(scene.n), gravity_scale=lam,
                            bias_free_length=d_b + lam * (scene.bias_free_length - d_b))
-    base = solver.minimize(energy, system.geometry.q_flat, max_iter=1000, pivot_floor=0.0)
+    base = trust_region.minimize(energy, system.geometry.q_flat, max_iter=1000, pivot_floor=0.0)
     assert base.ok
-    sc = solver.Scaling(energy)
+    sc = trust_region.Scaling(energy)
     w, modes = np.linalg.eigh(band_to_dense(base.hessian))
     assert 0 < w[1] < 1e-6
     for k in (0, 1):
         for delta in (1e-3, -1e-3):
             q0 = base.x + sc.s * delta * modes[:, k]
-            r = solver.minimize(energy, q0, max_iter=200, max_step=1e-4, pivot_floor=0.0)
+            r = trust_region.minimize(energy, q0, max_iter=200, max_step=1e-4, pivot_floor=0.0)
             assert r.ok, (k, delta, r.message, r.iterations)
             assert r.iterations <= 50
             assert np.max(np.abs((r.x - base.x) / sc.s)) <= 1e-6

@@ -120,7 +120,7 @@ pre-stretched state (b), the bias springs' free length is raised from w to d_i0 
 load steps (0.25, growing to 0.5 of the way; halved on failure), each a warm-started
 solve. The iteration column counts the last load step.
 
-What the solver does on each difficulty (docs in `dea_twin/model/solver.py`):
+What the solver does on each difficulty (docs in `dea_twin/model/trust_region.py`):
 
 - **Mixed units, stiffness ratios up to 1e6.** Newton runs in scaled variables
   (positions / l_DE0, rotations as the arc r theta / l_DE0, energy / (k_DE l_DE0^2)), so

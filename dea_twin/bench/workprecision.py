@@ -18,8 +18,9 @@ import scipy.optimize as so
 
 from ..model import fidelity, kernels
 from ..model.activation import effective_de_stiffness
-from ..model.energy import Energy, band_to_dense
-from ..model.solver import minimize
+from ..model.energy import Energy
+from ..model.linalg import band_to_dense
+from ..model.trust_region import minimize
 from ..model.twin import Twin
 from .core import scene_for
 from ..model.scene import load_scene

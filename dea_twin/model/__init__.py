@@ -4,7 +4,7 @@ from . import jitcache  # noqa: F401  (first: the compiled kernels' cache direct
 from .errors import CommandError, DeaTwinError, EquilibriumError, PullInError, SceneError
 from .scene import KEYS, Scene, load_scene
 from .response import Modes, Trajectory
-from .solver import SolveResult, minimize
+from .trust_region import SolveResult, minimize
 from .static import SolveOptions
 from .status import Status
 from .twin import State, Twin

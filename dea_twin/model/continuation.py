@@ -32,11 +32,12 @@ from typing import Callable
 import numpy as np
 
 from .activation import effective_de_stiffness
-from .energy import Energy, band_to_dense
+from .energy import Energy
+from .linalg import band_to_dense
 from .errors import EquilibriumError, PullInError, SceneError
 from .geometry import Geometry
 from .scene import GLOBAL, KEY_BY_NAME, Scene, shown
-from .solver import Scaling
+from .trust_region import Scaling
 from .twin import Twin
 
 FOLD, BIFURCATION, PULL_IN = 'fold', 'bifurcation', 'pull-in'

@@ -42,7 +42,7 @@ from .geometry import BLOCK, Q_GX, Q_GY, Q_TH
 from .kernels import (JIT_OPTIONS, SCRATCH_X, SPRING_HEADS, SPRING_TAILS, jit_inline, local,
                       local_scratch, separation)
 from .sensing import EPS0, annulus_area
-from .solver import Scaling
+from .trust_region import Scaling
 from .system import System
 
 try:

@@ -18,7 +18,8 @@ assembled only when some k_F > 0, and the gravity terms (V_RF and the mass terms
 of V_DE, V_S) only when g > 0; gravity is linear in q, so it is one constant
 gradient and adds nothing to the Hessian.
 
-The Hessian is returned in LAPACK upper band storage, shape (11, n), never dense.
+The Hessian is returned in LAPACK upper band storage, shape (BANDWIDTH + 1, n) = (11, n),
+never dense (the layout: dea_twin/model/linalg.py).
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ import numpy as np
 from . import kernels as _kernels
 from .geometry import (AX, AY, BANDWIDTH, BX, BY, EX, EY, FX, FY, GX, GY, N_LOCAL, TH,
                        Geometry)
+# Its home is linalg.py; re-exported for dynamics.py, which imports it from here.
+from .linalg import band_to_dense  # noqa: F401
 
 N_SPRINGS = 5  # S_i1, DE_i1, DE_i2, S_i2, B_i
 
@@ -325,12 +328,3 @@ class Energy:
     def hessian_band(self, q: np.ndarray) -> np.ndarray:
         return self.evaluate(q, 2)[2]
 
-
-def band_to_dense(band: np.ndarray) -> np.ndarray:
-    """Dense symmetric matrix from LAPACK upper band storage (for tests and small N)."""
-    u, n = band.shape[0] - 1, band.shape[1]
-    H = np.zeros((n, n))
-    for d in range(u + 1):
-        idx = np.arange(d, n)
-        H[idx - d, idx] = band[u - d, d:]
-    return H + np.triu(H, 1).T

@@ -5,7 +5,7 @@
     compiled backend a warm start first tries plain Newton steps in one compiled
     call (:func:`dea_twin.model.kernels.newton_solve`); anything that needs a trust
     region (an indefinite Hessian, a long step, a rising energy) falls back to
-    :func:`dea_twin.model.solver.minimize` from the same start. Either way the state
+    :func:`dea_twin.model.trust_region.minimize` from the same start. Either way the state
     is certified the same way: a Cholesky factor of the unshifted Hessian at the
     returned point, every pivot >= ``PIVOT_FLOOR`` (1e-12) times the largest diagonal
     entry (a matrix singular to float64, a neutral mode, is not a minimum), and a
@@ -56,8 +56,8 @@ from . import kernels
 from .energy import Energy
 from .geometry import BLOCK, Q_TH
 from .scene import JUNCTION, KEYS, TAXEL
-from .kernels import PIVOT_FLOOR
-from .solver import SolveResult, Scaling, minimize, positive_definite_factor
+from .linalg import PIVOT_FLOOR, positive_definite_factor
+from .trust_region import SolveResult, Scaling, minimize
 from .status import MESSAGES, Status
 
 CONVERGED = Status.CONVERGED

@@ -15,13 +15,13 @@ differences (test/test_derivatives.py). Measured on this project's machine
 overhead of the batched numpy path) and ~10x at N = 10 000.
 
 :func:`newton_solve` is the compiled warm-start fast path: plain Newton steps
-with the project's arc step and banded Cholesky, judged by exactly the
-solver's convergence certificate (an unshifted Cholesky factor of the scaled
-Hessian at the returned point and a largest Newton correction <= tol). It gives
-up (Status.FALLBACK) on anything a trust region is needed for: an indefinite
+with the project's arc step and banded Cholesky (:mod:`dea_twin.model.linalg`), judged
+by exactly the trust region's convergence certificate (an unshifted Cholesky factor of
+the scaled Hessian at the returned point and a largest Newton correction <= tol). It
+gives up (Status.FALLBACK) on anything a trust region is needed for: an indefinite
 Hessian, a step longer than ``max_step``, a step that raises V past its
 rounding level, the iteration limit. The caller then runs
-:func:`dea_twin.model.solver.minimize`; so the fast path never changes *which*
+:func:`dea_twin.model.trust_region.minimize`; so the fast path never changes *which*
 states are reported as verified, only how fast the easy ones are found.
 
 A chord step after a long Newton step (Shamanskii's variant: the next step solved
@@ -51,6 +51,9 @@ except ImportError:  # pragma: no cover - exercised only without numba
     def literal_unroll(values):
         return values
 
+from .geometry import BANDWIDTH, N_LOCAL
+from .linalg import PIVOT_FLOOR  # noqa: F401  (its former home, for importers not yet moved)
+from .linalg import back_solve, cho_solve, cholesky_scaled
 from .status import Status
 
 BACKENDS = ('numpy', 'numba')
@@ -74,10 +77,6 @@ def pins(*coordinates: int) -> np.ndarray:
     out = np.array(coordinates, dtype=np.int64)
     out.setflags(write=False)
     return out
-# A Cholesky pivot below PIVOT_FLOOR times the largest diagonal entry is rounding, not
-# curvature: the matrix is singular to float64 (a neutral mode), not positive definite.
-# Every positive-definiteness test of the project (here and in solver.py) uses it.
-PIVOT_FLOOR = 1e-12
 
 
 def backend() -> str:
@@ -143,7 +142,7 @@ def evaluate(energy, q: np.ndarray, order: int = 2):
     p = packed(energy)
     q = np.ascontiguousarray(q, dtype=float)
     g = np.empty(p.n) if order >= 1 else np.empty(0)
-    band = np.empty((11, p.n)) if order >= 2 else np.empty((11, 0))
+    band = np.empty((BANDWIDTH + 1, p.n)) if order >= 2 else np.empty((BANDWIDTH + 1, 0))
     V = _evaluate(q, _k(energy), p.l0, p.r, p.H, p.kF, p.HF, p.gg, p.clamp, p.has_frame,
                   p.has_gravity, order, g, band.T, local_scratch())
     return V, (g if order >= 1 else None), (band if order >= 2 else None)
@@ -165,7 +164,7 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     p = packed(energy)
     q0 = np.asarray(q0, dtype=float)
     q = np.empty(p.n)                          # the answer: the caller keeps it
-    HzT = np.empty((p.n, 11))                  # kept too (SolveResult.hessian)
+    HzT = np.empty((p.n, BANDWIDTH + 1))       # kept too (SolveResult.hessian)
     work, out = _work(p.n)
     status = _newton_short(q0, q, _k(energy), p.T, s, p.gg, p.clamp, pins, e_ref, norm_scale,
                            tol, max_iter, max_step, p.has_frame, p.has_gravity, work, HzT)
@@ -199,7 +198,7 @@ def newton_solve_command(constants: np.ndarray, activation: np.ndarray, q0: np.n
     """
     n = 9 * activation.shape[0] - 2
     q = np.empty(n)
-    HzT = np.empty((n, 11))
+    HzT = np.empty((n, BANDWIDTH + 1))
     work, out = _work(n)
     status = _newton_command(activation, constants, np.asarray(q0, dtype=float), q, tol,
                              max_iter, max_step, work, HzT)
@@ -236,7 +235,7 @@ def tangent_step(energy, q0: np.ndarray, s: np.ndarray, e_ref: float):
     n = pk.n
     q = np.ascontiguousarray(q0, dtype=float)
     gz, p, q_new = np.empty(n), np.empty(n), np.empty(n)
-    HzT = np.empty((n, 11))
+    HzT = np.empty((n, BANDWIDTH + 1))
     _, out, g, band, dinv, *_ = _scratch(n)
     ok = _tangent(q, s, e_ref, _k(energy), pk.l0, pk.r, pk.H, pk.kF, pk.HF, pk.gg, pk.clamp,
                   pk.has_frame, pk.has_gravity, gz, HzT, p, q_new, out, g, band, dinv,
@@ -258,9 +257,10 @@ def _scratch(n: int) -> tuple:
     """
     buf = getattr(_local, 'newton', None)
     if buf is None or buf[0].shape[0] != n:
-        buf = _local.newton = (np.empty(n), np.empty(6), np.empty(n), np.empty((n, 11)),
+        B = (n, BANDWIDTH + 1)
+        buf = _local.newton = (np.empty(n), np.empty(6), np.empty(n), np.empty(B),
                                np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-                               np.empty((n, 11)))
+                               np.empty(B))
     return buf
 
 
@@ -302,7 +302,7 @@ def local(q, i, N, clamp, X):
     """X (11,) the local coordinates of taxel i (geometry.py's layout); slot a is q's
     entry 9 i - 2 + a unless it is a clamp (:func:`free_slot`)."""
     base = 9 * i - 2
-    for a in range(11):
+    for a in range(N_LOCAL):
         if i == 0 and a < 2:
             X[a] = 0.0
         elif i == N - 1 and a >= 9:
@@ -317,19 +317,20 @@ def free_slot(i, N, a):
     return not ((i == 0 and a < 2) or (i == N - 1 and a >= 9))
 
 
-# The work rows of one taxel's element loop (:func:`local_scratch`): X, its gradient,
-# a column of the Cholesky factor, then its Hessian (11 rows).
+# The work rows (N_LOCAL,) of one taxel's element loop (:func:`local_scratch`): X, its
+# gradient, a column of the Cholesky factor (BANDWIDTH + 1 = N_LOCAL entries), then its
+# Hessian (N_LOCAL rows).
 SCRATCH_X, SCRATCH_G, SCRATCH_L, SCRATCH_H = 0, 1, 2, 3
 SCRATCH_ROWS = 14
 
 
 @_jit
 def local_scratch():
-    """The small work array (SCRATCH_ROWS, 11) of :func:`_evaluate`, :func:`_cholesky` and
+    """The small work array (SCRATCH_ROWS, 11) of :func:`_evaluate`, the Newton kernels and
     the time response's segment loops, allocated once by the outermost call: those
     kernels are compiled without numba's reference counts (:data:`BORROWED_OPTIONS`) and
     cannot allocate."""
-    return np.empty((SCRATCH_ROWS, 11))
+    return np.empty((SCRATCH_ROWS, N_LOCAL))
 
 
 @jit_inline
@@ -337,10 +338,10 @@ def _work_layout(n):
     """Offsets into :func:`_work`'s array for n = 9 N - 2 coordinates: (the solve's outputs
     (7,), the command's stiffness table (N, 5), :func:`local_scratch`, the size); before
     the outputs, W (7, n) and B (2, n, 11) of :func:`_newton_short`."""
-    o_out = 29 * n
+    o_out = (7 + 2 * (BANDWIDTH + 1)) * n
     o_k = o_out + 7
     o_sc = o_k + 5 * ((n + 2) // 9)
-    return o_out, o_k, o_sc, o_sc + 11 * SCRATCH_ROWS
+    return o_out, o_k, o_sc, o_sc + N_LOCAL * SCRATCH_ROWS
 
 
 @jit_inline
@@ -391,7 +392,7 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
     sc: :func:`local_scratch`."""
     N = r.shape[0]
     n = q.shape[0]
-    u = 10
+    u = BANDWIDTH
     if order >= 1:
         g[:] = 0.0
     if order >= 2:
@@ -457,18 +458,18 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
                 Hl[9, 9] += kF[i]
                 Hl[10, 10] += kF[i]
         if order >= 1:
-            for a in range(11):
+            for a in range(N_LOCAL):
                 if free_slot(i, N, a):
                     g[base + a] += gl[a]
         if order >= 2 and 0 < i < N - 1:    # interior taxel: every slot free
-            for a in range(11):
-                for b in range(a, 11):
+            for a in range(N_LOCAL):
+                for b in range(a, N_LOCAL):
                     bT[base + b, u + a - b] += Hl[a, b]
         elif order >= 2:
-            for a in range(11):
+            for a in range(N_LOCAL):
                 if not free_slot(i, N, a):
                     continue
-                for b in range(a, 11):
+                for b in range(a, N_LOCAL):
                     if free_slot(i, N, b):
                         bT[base + b, u + a - b] += Hl[a, b]
     if has_gravity:
@@ -479,117 +480,17 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
     return V
 
 
-@_jit_fast_borrowed
+# The former names of the linear algebra (now dea_twin.model.linalg), for integrator.py
+# until the stepper's split calls linalg itself (issue 20); to be removed after the merge.
+_cho_solve = cho_solve
+_back_solve = back_solve
+
+
+@jit_borrowed
 def _cholesky(A, R, Hz, dinv, s, e_ref, y, sc):
-    """Banded Cholesky of the scaled matrix D A D / e_ref (D = diag(s)) = R^T R, on
-    transposed upper band storage (n, u + 1), u = 10: A[j, u + i - j] = H[i, j]. False
-    when not positive definite: a pivot <= 0, or below PIVOT_FLOOR times the largest
-    diagonal entry (singular to float64; the test of solver.positive_definite_factor).
-    Right-looking (each pivot's column scaled by the
-    reciprocal of the pivot, then a rank-1 update of the u x u block after it), so the
-    dependency chain from one pivot to the next is a few operations long. The scaling is
-    applied on the fly as each row enters the active block: one pass over A, which also
-    writes the scaled matrix to Hz. R may be A (factorised in place: each entry of A is
-    read before it is overwritten). dinv[j] = 1 / R[j, u] (for :func:`_cho_solve`).
-    Fused with the first triangular solve: y <- R^-T y, in place, column by column as the
-    pivots are found (the same operations as the first half of :func:`_cho_solve`); the
-    second half is :func:`_back_solve`. sc: :func:`local_scratch`."""
-    n = A.shape[0]
-    U = 10
-    l = sc[SCRATCH_L]
-    dmax = 0.0                          # largest scaled diagonal entry (one pass first)
-    for j in range(n):
-        dmax = max(dmax, A[j, U] * s[j] * s[j] / e_ref)
-    for i in range(min(U, n)):          # the first rows, with their unused corner zeroed
-        si = s[i] / e_ref
-        for c in range(U + 1):
-            jc = i - U + c
-            v = A[i, c] * s[jc] * si if jc >= 0 else 0.0
-            R[i, c] = v
-            Hz[i, c] = v
-    for k in range(n):
-        if k + U < n:                   # row k + U enters the active block
-            i = k + U
-            si = s[i] / e_ref
-            for c in range(U + 1):
-                v = A[i, c] * s[k + c] * si
-                R[i, c] = v
-                Hz[i, c] = v
-        d = R[k, U]
-        if not (d > 0.0 and d >= PIVOT_FLOOR * dmax):
-            return False
-        dk = np.sqrt(d)
-        R[k, U] = dk
-        inv = 1.0 / dk
-        dinv[k] = inv
-        if k + U < n:                   # the full band (constant loop bounds)
-            for a in range(1, U + 1):
-                la = R[k + a, U - a] * inv
-                R[k + a, U - a] = la
-                l[a] = la
-            yk = y[k] * inv
-            y[k] = yk
-            for a in range(1, U + 1):
-                y[k + a] -= l[a] * yk
-            for a in range(1, U + 1):
-                la = l[a]
-                for b in range(1, a + 1):
-                    R[k + a, U + b - a] -= la * l[b]
-        else:                           # the last U columns
-            m = n - 1 - k
-            for a in range(1, m + 1):
-                la = R[k + a, U - a] * inv
-                R[k + a, U - a] = la
-                l[a] = la
-            yk = y[k] * inv
-            y[k] = yk
-            for a in range(1, m + 1):
-                y[k + a] -= l[a] * yk
-            for a in range(1, m + 1):
-                la = l[a]
-                for b in range(1, a + 1):
-                    R[k + a, U + b - a] -= la * l[b]
-    return True
-
-
-@_jit_fast_borrowed
-def _cho_solve(R, dinv, x):
-    """x <- (R^T R)^-1 x, in place, for a factor R (n, u + 1) of :func:`_cholesky`, u = 10.
-    Both triangular solves are column-oriented (each solved entry updated into the next
-    u), so the chain from one entry to the next is one multiply-add; the full band has a
-    constant loop bound (unrolled: measured 2x faster than one loop with min(u, ...),
-    N = 3 and N = 100)."""
-    n = R.shape[0]
-    U = 10
-    full = max(n - U, 0)
-    for j in range(full):             # R^T y = b: the full band (constant loop bound)
-        xj = x[j] * dinv[j]
-        x[j] = xj
-        for a in range(1, U + 1):
-            x[j + a] -= R[j + a, U - a] * xj
-    for j in range(full, n):          # the last U entries
-        xj = x[j] * dinv[j]
-        x[j] = xj
-        for a in range(1, n - j):
-            x[j + a] -= R[j + a, U - a] * xj
-    _back_solve(R, dinv, x)
-
-
-@_jit_fast_borrowed
-def _back_solve(R, dinv, x):
-    """x <- R^-1 x, in place (the second half of :func:`_cho_solve`)."""
-    n = R.shape[0]
-    U = 10
-    for m in range(n - 1, U - 1, -1):  # R x = y: the full band (constant loop bound)
-        xm = x[m] * dinv[m]
-        x[m] = xm
-        for a in range(1, U + 1):
-            x[m - a] -= R[m, U - a] * xm
-    for m in range(min(U, n) - 1, -1, -1):   # the first U entries
-        xm = x[m] * dinv[m]
-        x[m] = xm
-        for a in range(1, m + 1):
-            x[m - a] -= R[m, U - a] * xm
+    """:func:`dea_twin.model.linalg.cholesky_scaled` with the work row of sc
+    (:func:`local_scratch`)."""
+    return cholesky_scaled(A, R, Hz, dinv, s, e_ref, y, sc[SCRATCH_L])
 
 
 @jit_borrowed
@@ -655,9 +556,9 @@ def _tangent(q, s, e_ref, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravit
     for j in range(n):
         gz[j] = g[j] * s[j] / e_ref
         p[j] = -gz[j]
-    if not _cholesky(band, band, Hz, dinv, s, e_ref, p, sc):
+    if not cholesky_scaled(band, band, Hz, dinv, s, e_ref, p, sc[SCRATCH_L]):
         return False
-    _back_solve(band, dinv, p)
+    back_solve(band, dinv, p)
     for j in range(n):
         g[j] = s[j] * p[j]                 # the step in q, in the work array g
     _arc_step(q, g, Hb, q_new)
@@ -710,9 +611,9 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         _pin(gz, band, pins, s, e_ref)
         for j in range(n):
             p[j] = -gz[j]
-        if not _cholesky(band, band, Hz, dinv, s, e_ref, p, sc):   # p <- R^-T p on the way
+        if not cholesky_scaled(band, band, Hz, dinv, s, e_ref, p, sc[SCRATCH_L]):
             break                                  # indefinite: the trust region's job
-        _back_solve(band, dinv, p)                    # p = -(R^T R)^-1 gz
+        back_solve(band, dinv, p)                  # p = -(R^T R)^-1 gz (R^-T p on the way)
         pn = 0.0
         p2 = 0.0
         gmax = 0.0
@@ -759,123 +660,6 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
     for j in range(n):
         out[5] = max(out[5], abs(gz[j]))
     return status
-
-
-# -- banded factorisations of the trust-region step (dea_twin/model/solver.py) -----------
-
-class BandFactor:
-    """A compiled Cholesky factor R^T R = H + shift I of a symmetric band (H: LAPACK upper
-    storage (11, n)). R: (n, 11) transposed upper band, dinv: (n,) 1 / R_jj. The arrays
-    may be work buffers of the caller (see :func:`band_factor`)."""
-
-    __slots__ = ('R', 'dinv', 'shift')
-
-    def __init__(self, R: np.ndarray, dinv: np.ndarray, shift: float):
-        self.R, self.dinv, self.shift = R, dinv, shift
-
-    def solve(self, b: np.ndarray) -> np.ndarray:
-        """(H + shift I)^-1 b, a new (n,) array."""
-        x = np.array(b, dtype=float)
-        _cho_solve(self.R, self.dinv, x)
-        return x
-
-    def inverse_norm2(self, p: np.ndarray) -> float:
-        """p . (H + shift I)^-1 p = |R^-T p|^2: one triangular solve."""
-        return _forward_norm2(self.R, self.dinv, np.ascontiguousarray(p, dtype=float))
-
-
-def band_factor(HzT: np.ndarray, shift: float = 0.0, floor: float = PIVOT_FLOOR,
-                R: np.ndarray | None = None, dinv: np.ndarray | None = None):
-    """The compiled counterpart of solver.positive_definite_factor: a BandFactor of
-    H + shift I, or None when that is not positive definite (a pivot <= 0, or a pivot
-    R_kk^2 below ``floor`` times the largest diagonal entry: the same rule).
-
-    HzT: (n, 11) C-contiguous, the transpose of H's LAPACK upper band storage (11, n).
-    R (n, 11) and dinv (n,): buffers to factorise into (fresh arrays when None)."""
-    n = HzT.shape[0]
-    if R is None:
-        R, dinv = np.empty((n, 11)), np.empty(n)
-    if not _band_cholesky(HzT, float(shift), float(floor), R, dinv):
-        return None
-    return BandFactor(R, dinv, shift)
-
-
-def dot(x: np.ndarray, y: np.ndarray) -> float:
-    """x . y in one compiled loop (BLAS ddot spawns threads for long vectors, which
-    stall on a loaded machine)."""
-    return _dot(x, y)
-
-
-@_jit_fast
-def _band_cholesky(T, shift, floor, R, dinv):
-    """R^T R = H + shift I for H in transposed upper band storage T (n, 11), u = 10
-    (T[j, u + i - j] = H_ij, the layout of :func:`_cholesky`, entries with i < 0 ignored);
-    R (n, 11) the same layout, for :func:`_cho_solve`. False when not positive definite:
-    a pivot <= 0 or below floor times the largest diagonal entry of H + shift I.
-    Right-looking, as :func:`_cholesky`, with constant loop bounds inside the band."""
-    n = T.shape[0]
-    U = 10
-    l = np.zeros(U + 1)
-    dmax = -np.inf
-    for j in range(n):
-        for c in range(U + 1):
-            R[j, c] = T[j, c]
-        R[j, U] += shift
-        dmax = max(dmax, R[j, U])
-    for j in range(min(U, n)):
-        for c in range(U - j):
-            R[j, c] = 0.0
-    for k in range(n):
-        d = R[k, U]
-        if not (d > 0.0 and d >= floor * dmax):
-            return False
-        dk = np.sqrt(d)
-        R[k, U] = dk
-        inv = 1.0 / dk
-        dinv[k] = inv
-        if k + U < n:
-            for a in range(1, U + 1):
-                la = R[k + a, U - a] * inv
-                R[k + a, U - a] = la
-                l[a] = la
-            for a in range(1, U + 1):
-                la = l[a]
-                for b in range(1, a + 1):
-                    R[k + a, U + b - a] -= la * l[b]
-        else:
-            m = n - 1 - k
-            for a in range(1, m + 1):
-                la = R[k + a, U - a] * inv
-                R[k + a, U - a] = la
-                l[a] = la
-            for a in range(1, m + 1):
-                la = l[a]
-                for b in range(1, a + 1):
-                    R[k + a, U + b - a] -= la * l[b]
-    return True
-
-
-@_jit_fast_borrowed
-def _dot(x, y):
-    s = 0.0
-    for j in range(x.shape[0]):
-        s += x[j] * y[j]
-    return s
-
-
-@_jit_fast
-def _forward_norm2(R, dinv, b):
-    """|R^-T b|^2 for a factor R (n, u + 1) of :func:`_band_cholesky`, u = 10; b unchanged."""
-    n = R.shape[0]
-    U = 10
-    y = b.copy()
-    s = 0.0
-    for j in range(n):
-        yj = y[j] * dinv[j]
-        s += yj * yj
-        for a in range(1, min(U, n - 1 - j) + 1):
-            y[j + a] -= R[j + a, U - a] * yj
-    return s
 
 
 # -- the warm update's small steps (dea_twin/model/activation.py, system.py, twin.py) ------
@@ -957,9 +741,9 @@ def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_i
         q[j] = q0[j]
     o_out, _, o_sc, size = _work_layout(n)
     W = work[:7 * n].reshape((7, n))
-    B = work[7 * n:o_out].reshape((2, n, 11))
+    B = work[7 * n:o_out].reshape((2, n, BANDWIDTH + 1))
     out = work[o_out:o_out + 7]
-    sc = work[o_sc:size].reshape((SCRATCH_ROWS, 11))
+    sc = work[o_sc:size].reshape((SCRATCH_ROWS, N_LOCAL))
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, T[:, 0:5],
                      T[:, 5], T[:, 6:8], T[:, 8], T[:, 9:11], gg, clamp, has_frame,
                      has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3], W[4], W[5],

@@ -35,7 +35,7 @@ from .geometry import BLOCK, Q_GX, Q_GY, Q_TH
 from .scene import KEY_BY_NAME, shown
 from .integrator import (BRANCH_LOST, MAX_STEPS, OK, PULL_IN, IntegratorOptions,
                          StepperMemory, integrate, segment_state)
-from .solver import SolveResult
+from .trust_region import SolveResult
 from .status import Status
 
 # Smallest stroke scale of a call, relative to L_ref (a command that moves nothing).

@@ -21,9 +21,9 @@ import numpy as np
 
 from . import fidelity
 from .energy import Energy
-from .kernels import PIVOT_FLOOR
+from .linalg import PIVOT_FLOOR
 from .scene import Scene
-from .solver import SolveResult
+from .trust_region import SolveResult
 from .system import System
 
 

@@ -33,7 +33,7 @@ from .geometry import BLOCK, Q_GY, Q_TH, Geometry, Points
 from .kernels import largest_move
 from .scene import DISCRETE_RULES, KEY_BY_NAME, Scene, shown
 from .sensing import capacitance
-from .solver import SolveResult
+from .trust_region import SolveResult
 from .static import SolveOptions, StaticSolver
 from .status import FAILURES as SOLVER_FAILURES, Status
 from .system import System
