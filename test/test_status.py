@@ -40,10 +40,10 @@ def test_the_sets_partition_sensibly():
     assert all(int(s) < 0 for s in HANDOVERS)     # never a recorded result's number
 
 
-numba = pytest.importorskip('numba')
-
-
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba not installed')
 def test_numba_compares_members_as_ints_and_returns_their_value():
+    import numba
+
     @numba.njit(**kernels.BORROWED_OPTIONS)
     def code(x):
         status = Status.FALLBACK.value
