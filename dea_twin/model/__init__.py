@@ -6,7 +6,7 @@ from .errors import CommandError, DeaTwinError, EquilibriumError, PullInError, S
 from .modes import Modes
 from .scene import KEYS, Scene
 from .simulate import Trajectory
-from .solver import SolveResult, minimize
+from .trust_region import SolveResult, minimize
 from .static import SolveOptions
 from .status import Status
 from .twin import State, Twin

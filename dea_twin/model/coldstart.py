@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import EquilibriumError
 from .geometry import BLOCK, Q_GY, Q_TH
-from .solver import SolveResult
+from .trust_region import SolveResult
 from .state import State
 from .static import SolveOptions, StaticSolver
 from .system import System

@@ -37,8 +37,8 @@ from .modes import modes
 from .scene import KEY_BY_NAME, shown
 from .integrator import (BRANCH_LOST, MAX_STEPS, OK, PULL_IN, IntegratorOptions,
                          StepperMemory, integrate, segment_state)
-from .solver import SolveResult
 from .state import State
+from .trust_region import SolveResult
 from .status import Status
 
 # Smallest stroke scale of a call, relative to L_ref (a command that moves nothing).

@@ -17,7 +17,7 @@ import numpy as np
 
 from .geometry import BLOCK, Q_GY, Geometry, Points
 from .sensing import capacitance
-from .solver import SolveResult
+from .trust_region import SolveResult
 from .validity import Validity, check as check_validity, wrap_angle
 
 

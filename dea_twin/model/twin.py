@@ -40,8 +40,8 @@ from .modes import Modes, modes
 from .response import advance
 from .scene import Scene, shown
 from .simulate import Trajectory, simulate
-from .solver import SolveResult
 from .state import SnapThrough, State, new_state
+from .trust_region import SolveResult
 from .static import SolveOptions, StaticSolver
 from .system import System
 

@@ -1,4 +1,4 @@
-"""Equilibrium solver: a scaled trust-region Newton method (More-Sorensen steps, banded).
+"""The equilibrium solver: a scaled trust-region Newton method (More-Sorensen steps, banded).
 
 Finds a local minimum of V(q) (MODEL.md eq. 15 with a positive-definite Hessian).
 
@@ -27,7 +27,7 @@ Numerics, and why:
   secular equation climbs from it monotonically and -lambda_min need not be bracketed
   (1-2 factorisations a step); otherwise the bracket is searched from the last one in
   steps of 2 %, not by doubling from zero (2-3 tries instead of ~13). With the numba
-  backend the factors are compiled (kernels.band_factor: single-threaded, into work
+  backend the factors are compiled (linalg.band_factor: single-threaded, into work
   buffers kept per thread, so no page faults and no BLAS threads stalling on a loaded
   machine), the certificate's too, by LAPACK's rule (PIVOT_FLOOR). At N = 1000 under
   gravity this took the cold start from 1079 factorisations to ~280, the same states.
@@ -61,8 +61,9 @@ Numerics, and why:
   solution is the eigenvector step, so the iteration leaves it; a state whose
   Hessian stays indefinite is reported (``stable`` False), never as a minimum.
 
-The Hessian is banded (half-bandwidth 10 in the taxel-major layout), so one
-iteration costs O(N) time and memory.
+The Hessian is banded (half-bandwidth BANDWIDTH = 10 in the taxel-major layout; its
+storage and factorisations: :mod:`dea_twin.model.linalg`), so one iteration costs O(N)
+time and memory.
 """
 
 from __future__ import annotations
@@ -72,20 +73,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
+from scipy.linalg import cho_solve_banded
 
+from . import kernels, linalg
 from .energy import Energy
 from .geometry import BANDWIDTH, BLOCK, Q_TH
-from . import kernels
-from .kernels import PIVOT_FLOOR
+from .linalg import PIVOT_FLOOR, band_matvec, lowest_eigenvalue, positive_definite_factor
 from .status import MESSAGES, Status
-
-# Status codes of SolveResult.status: the one table of dea_twin/model/status.py.
-CONVERGED = Status.CONVERGED
-MAX_ITERATIONS = Status.MAX_ITERATIONS
-STEP_TOO_SMALL = Status.STEP_TOO_SMALL
-SADDLE = Status.SADDLE
-NOT_FINITE = Status.NOT_FINITE
 
 _EPS = np.finfo(float).eps
 _ETA = 1e-4             # smallest actual / predicted decrease that accepts a step
@@ -141,30 +135,6 @@ class SolveResult:
         return lowest_eigenvalue(self.hessian) * self.stiffness_scale
 
 
-def lowest_eigenvalue(band: np.ndarray) -> float:
-    """Smallest eigenvalue of a symmetric matrix in upper band storage."""
-    from .energy import band_to_dense
-    n = band.shape[1]
-    if n <= 600:
-        return float(np.linalg.eigvalsh(band_to_dense(band))[0])
-    from scipy.sparse.linalg import LinearOperator, eigsh
-    u = band.shape[0] - 1
-    off = np.zeros(n)
-    for d in range(1, min(u, n - 1) + 1):
-        a = np.abs(band[u - d, d:])
-        off[:-d] += a
-        off[d:] += a
-    sigma = float(np.min(band[u] - off)) - 1e-6 * max(1.0, float(np.max(np.abs(band[u]))))
-    R = positive_definite_factor(band, -sigma)
-    A = LinearOperator((n, n), matvec=lambda x: band_matvec(band, np.ravel(x)), dtype=float)
-    inv = LinearOperator((n, n), matvec=lambda x: cho_solve_banded((R, False), np.ravel(x),
-                                                                    check_finite=False),
-                         dtype=float)
-    w = eigsh(A, k=1, sigma=sigma, OPinv=inv, which='LM', return_eigenvectors=False,
-              v0=np.ones(n))
-    return float(w[0])
-
-
 class Scaling:
     """The diagonal change of variables z = q / s and the energy unit E_ref (see module doc)."""
 
@@ -193,37 +163,9 @@ class Scaling:
         return float(np.max(np.abs(gz), initial=0.0)) * self.stiffness * self.length
 
 
-def band_matvec(band: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """H x for a symmetric H in LAPACK upper band storage (u + 1, n)."""
-    u, n = band.shape[0] - 1, band.shape[1]
-    y = band[u] * x
-    for d in range(1, min(u, n - 1) + 1):
-        a = band[u - d, d:]
-        y[:-d] += a * x[d:]
-        y[d:] += a * x[:-d]
-    return y
-
-
-def positive_definite_factor(band: np.ndarray, shift: float = 0.0,
-                             floor: float = PIVOT_FLOOR):
-    """Upper banded Cholesky factor R of band + shift I, or None when that is not positive
-    definite: LAPACK fails, or a pivot R_kk^2 is below ``floor`` times the largest
-    diagonal entry (singular to float64: a neutral mode is not a minimum)."""
-    if shift:
-        band = band.copy()
-        band[-1] += shift
-    try:
-        R = cholesky_banded(band, lower=False, check_finite=False)
-    except LinAlgError:
-        return None
-    if floor and np.any(R[-1] * R[-1] < floor * np.max(band[-1])):
-        return None
-    return R
-
-
 class _Factors:
     """Banded Cholesky factorisations of one scaled Hessian Hz (11, n) and of its shifts
-    Hz + mu I, behind one interface: the compiled kernel (kernels.band_factor, into two
+    Hz + mu I, behind one interface: the compiled kernel (linalg.band_factor, into two
     work buffers per thread, single-threaded) with the numba backend, else LAPACK.
 
     ``base``: the unshifted factor (or None); ``factor``: the current one, the last
@@ -247,7 +189,7 @@ class _Factors:
         if not self.compiled:
             return positive_definite_factor(self.Hz, mu, floor)
         R, dinv = _buffers(self.Hz.shape[1])[2 if certificate else self._spare]
-        return kernels.band_factor(self.T, mu, floor, R, dinv)
+        return linalg.band_factor(self.T, mu, floor, R, dinv)
 
     def shift(self, mu: float) -> bool:
         """Factorise Hz + mu I (the PIVOT_FLOOR test); on success it becomes current."""
@@ -286,13 +228,14 @@ def _buffers(n: int):
     band (n, 11). Nothing in them outlives one iteration of :func:`minimize`."""
     buf = getattr(_tls, 'factors', None)
     if buf is None or buf[3].shape[0] != n:
-        buf = _tls.factors = tuple((np.empty((n, 11)), np.empty(n)) for _ in range(3)) + (
-            np.empty((n, 11)),)
+        B = (n, BANDWIDTH + 1)
+        buf = _tls.factors = tuple((np.empty(B), np.empty(n)) for _ in range(3)) + (
+            np.empty(B),)
     return buf
 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> float:
-    return kernels.dot(x, y) if kernels.backend() == 'numba' else float(x @ y)
+    return linalg.dot(x, y) if kernels.backend() == 'numba' else float(x @ y)
 
 
 def _norm(x: np.ndarray) -> float:
@@ -452,7 +395,7 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
     evaluations += 1
     while True:
         if not (np.isfinite(V) and np.all(np.isfinite(g)) and np.all(np.isfinite(band))):
-            status, Hz, gz, stable = NOT_FINITE, None, None, False
+            status, Hz, gz, stable = Status.NOT_FINITE, None, None, False
             break
         Hz = band * sc.band_scale
         gz = sc.gradient(g)
@@ -462,15 +405,15 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
             newton = factors.solve(-gz)
             pz_norm = float(np.max(np.abs(newton)))
             if pz_norm <= tol:
-                status = CONVERGED
+                status = Status.CONVERGED
                 break
         if iterations == 0:
             first = pz_norm if stable else float('inf')
         if iterations >= max_iter:
-            status = MAX_ITERATIONS
+            status = Status.MAX_ITERATIONS
             break
         if radius < _MIN_RADIUS:
-            status = STEP_TOO_SMALL if stable else SADDLE
+            status = Status.STEP_TOO_SMALL if stable else Status.SADDLE
             break
         iterations += 1
         indefinite += not stable
@@ -512,10 +455,10 @@ def minimize(energy: Energy, q0: np.ndarray, *, tol: float = 1e-10, max_iter: in
             radius = min(2.0 * radius, _RADIUS_GROWTH * max_step)
         if accept:
             q, V, g, band = q_try, V_try, g_try, band_try
-    converged = status in (CONVERGED, SADDLE)
+    converged = status in (Status.CONVERGED, Status.SADDLE)
     return SolveResult(
-        x=q, converged=converged, stable=bool(stable and status != SADDLE), status=status,
-        message=MESSAGES[status], iterations=iterations,
+        x=q, converged=converged, stable=bool(stable and status != Status.SADDLE),
+        status=status, message=MESSAGES[status], iterations=iterations,
         residual=sc.force(gz) if gz is not None else float('nan'),
         error_estimate=pz_norm * sc.length, energy=V, evaluations=evaluations,
         solve_time=time.perf_counter() - t0, indefinite_steps=indefinite,
