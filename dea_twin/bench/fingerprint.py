@@ -23,6 +23,8 @@ import numpy as np
 CONFIG = 'config/three_taxel.yaml'
 DYNAMIC = 'config/three_taxel_dynamic.yaml'
 BISTABLE = 'config/bistable_one_taxel.yaml'
+# Fields that measure the host, not the computation.
+CLOCKS = frozenset({'wall_time', 'seconds', 'elapsed'})
 
 
 def _floats(prefix: str, obj) -> Iterator[tuple[str, np.ndarray]]:
@@ -34,7 +36,7 @@ def _floats(prefix: str, obj) -> Iterator[tuple[str, np.ndarray]]:
             value = getattr(obj, name)
         except Exception:       # a property that does not apply to this record
             continue
-        if callable(value):
+        if callable(value) or name in CLOCKS:
             continue
         arr = np.asarray(value) if isinstance(value, (np.ndarray, float, int, bool, np.number)) \
             else None
