@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 WARM := $(VENV)/.warm
-MODEL_SOURCES := $(wildcard dea_twin/model/*.py)
+MODEL_SOURCES := $(wildcard dea_twin/model/*.py dea_twin/model/*/*.py)
 
 # ROS processes stay on loopback: the project's own Fast DDS profile (127.0.0.1
 # only, built-in transports off) and a domain of our own.

@@ -91,11 +91,11 @@ def test_hot_kernels_are_compiled_without_reference_counts():
     """The kernels of the hot paths are compiled with numba's ``_nrt`` off (an atomic
     increment and decrement per array per call otherwise: a quarter of an integration);
     what they compute is checked by the rest of the suite against references."""
-    from dea_twin.model import integrator
+    from dea_twin.model.integrator import march, stage
     hot = (kernels._evaluate, kernels._cholesky, kernels._cho_solve, kernels._back_solve,
            kernels._newton, kernels._newton_short, kernels._newton_command,
-           integrator._stage, integrator._march)
+           stage.solve_stage, march.march)
     for f in hot:
         assert f.targetoptions.get('_nrt') is False, f.py_func.__name__
     # the allocating entry points keep numba's runtime (they own the work arrays)
-    assert integrator._integrate.targetoptions.get('_nrt', True) is not False
+    assert march.compiled_integrate.targetoptions.get('_nrt', True) is not False

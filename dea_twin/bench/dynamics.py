@@ -3,7 +3,7 @@
 * :func:`work_precision`: a 50 ms step response of N = 3 (config/three_taxel_dynamic.yaml,
   taxel 2 to 3 kV) integrated by the project's TR-BDF2 (:mod:`dea_twin.model.integrator`)
   and by scipy.integrate.solve_ivp's Radau, BDF and LSODA, all calling the same
-  compiled force (:func:`dea_twin.model.integrator._rates`) and the same Jacobian (the
+  compiled force (:func:`dea_twin.model.dynamics_kernels.rates`) and the same Jacobian (the
   compiled band of K, the compiled length gradients for D and the couplings). Error =
   the largest stroke error over the 51 output times and the taxels, relative to the
   largest stroke, against Radau at rtol 1e-8 (cross-checked against LSODA at rtol
@@ -25,6 +25,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..model import integrator, kernels, response
+from ..model.dynamics_kernels import rates
 from ..model.dynamics import INERTIAL
 from ..model.scene import load_scene
 from ..model.twin import Twin
@@ -80,11 +81,10 @@ class FirstOrder:
         self.evaluations += 1
         q, v, e, Q = self.unpack(y)
         w = self._w
-        integrator._rates(np.ascontiguousarray(q), np.ascontiguousarray(v),
-                          np.ascontiguousarray(e), Q, self.u, INERTIAL, self.d.packed(),
-                          w['fv'], w['fe'], w['fQ'], w['L'], w['UX'], w['UY'], w['UT'], w['C'],
-                          w['vde'], w['a'], w['kw'], w['l0w'], w['et'], w['g'], w['bT'],
-                          w['W'], w['sc'])
+        rates(np.ascontiguousarray(q), np.ascontiguousarray(v),
+              np.ascontiguousarray(e), Q, self.u, INERTIAL, self.d.packed(),
+              w['fv'], w['fe'], w['fQ'], w['L'], w['UX'], w['UY'], w['UT'], w['C'],
+              w['vde'], w['a'], w['kw'], w['l0w'], w['et'], w['g'], w['bT'], w['W'], w['sc'])
         return np.concatenate([v, w['fv'], w['fe'].reshape(-1), w['fQ'][self.charged]])
 
     def jac(self, t, y):

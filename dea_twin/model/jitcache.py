@@ -1,13 +1,13 @@
 """Where numba keeps the compiled kernels: one cache directory per version of this package's source.
 
 numba's ``cache=True`` keys a cached function on its own source file only. A compiled
-function that calls a kernel of another file (``integrator._stage`` calls
+function that calls a kernel of another file (``integrator.stage.solve_stage`` calls
 ``kernels._evaluate``) keeps the callee's machine code of the day it was compiled: after
-an edit of kernels.py, integrator.py's cache still runs the old kernel (seen here: an
+an edit of kernels.py, the integrator's cache still runs the old kernel (seen here: an
 edit that made the energy kernel 1.5x faster did not reach the integrator until its
 cache was deleted). So the cache directory is named after a digest of every ``.py`` file
-of ``dea_twin/model`` (:func:`source_digest`): any change there compiles afresh, and two
-versions side by side do not share machine code.
+of ``dea_twin/model`` and its packages (:func:`source_digest`): any change there compiles
+afresh, and two versions side by side do not share machine code.
 
 Which directory (:func:`choose`), first match wins:
 
@@ -52,10 +52,18 @@ def source_digest(paths: Iterable[str]) -> str:
     return h.hexdigest()[:12]
 
 
+def sources(here: str = HERE) -> list[str]:
+    """The ``.py`` files in ``here`` and its packages (e.g. ``integrator/``), caches left out."""
+    out = []
+    for root, dirs, files in os.walk(here):
+        dirs[:] = sorted(d for d in dirs if d != '__pycache__')
+        out += [os.path.join(root, name) for name in files if name.endswith('.py')]
+    return out
+
+
 def folder_name(here: str = HERE) -> str:
-    """``numba-<digest>`` of the ``.py`` files in ``here``."""
-    sources = [os.path.join(here, name) for name in os.listdir(here) if name.endswith('.py')]
-    return f'numba-{source_digest(sources)}'
+    """``numba-<digest>`` of the ``.py`` files in ``here`` and its packages."""
+    return f'numba-{source_digest(sources(here))}'
 
 
 def cache_dir(here: str = HERE) -> str:

@@ -39,14 +39,15 @@ import threading
 
 import numpy as np
 
-try:  # numba is optional: the numpy path is always there
-    import numba
-    from numba import literal_unroll, njit
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba
-    numba = None
-    HAVE_NUMBA = False
+from .jit import (BORROWED_OPTIONS, FASTMATH, HAVE_NUMBA, JIT_OPTIONS,  # noqa: F401
+                  jit_borrowed, jit_inline)
+from .jit import jit as _jit
+from .jit import jit_fast as _jit_fast
+from .jit import jit_fast_borrowed as _jit_fast_borrowed
 
+try:  # numba is optional: the numpy path is always there
+    from numba import literal_unroll
+except ImportError:  # pragma: no cover - exercised only without numba
     def literal_unroll(values):
         return values
 
@@ -261,47 +262,7 @@ def _scratch(n: int) -> tuple:
     return buf
 
 
-# error_model='numpy': a division by zero gives inf or nan, as in numpy, instead of
-# raising; the kernels check finiteness themselves (a raise path also costs the
-# reference-count pruning below).
-JIT_OPTIONS = dict(cache=True, nogil=True, error_model='numpy')
-# The hot kernels allocate nothing and keep no array beyond the call, so they are
-# compiled without numba's reference counting (its nopython target's ``_nrt`` flag): each
-# array they use is owned by their caller for the whole call. With it, every such call
-# made an atomic increment and decrement of every array it touched, numba's pruning
-# pass removing them only in a function without calls, views or early returns: measured
-# 25 % of all samples of an integration (perf: the two instructions after ``lock incq``
-# and ``lock decq``), 75 ns against 10 ns for a six-array loop. A kernel compiled so
-# cannot allocate (numba refuses at compile time). ``_nrt`` is a private option of numba
-# (the version is pinned in requirements.txt; test_kernels checks that it is honoured).
-BORROWED_OPTIONS = dict(JIT_OPTIONS, _nrt=False)
-
-
-def _jit(f):
-    return njit(fastmath=False, **JIT_OPTIONS)(f) if HAVE_NUMBA else f
-
-
-def jit_borrowed(f):
-    """A kernel that allocates nothing, compiled without reference counting (above)."""
-    return njit(fastmath=False, **BORROWED_OPTIONS)(f) if HAVE_NUMBA else f
-
-
-FASTMATH = {'reassoc', 'contract', 'nsz', 'arcp'}
-
-
-def _jit_fast(f):
-    """Reassociation allowed (vectorised dot products; no NaN/inf assumptions)."""
-    return njit(fastmath=FASTMATH, **JIT_OPTIONS)(f) if HAVE_NUMBA else f
-
-
-def _jit_fast_borrowed(f):
-    """:func:`_jit_fast` for a kernel that allocates nothing (as :func:`jit_borrowed`)."""
-    return njit(fastmath=FASTMATH, **BORROWED_OPTIONS)(f) if HAVE_NUMBA else f
-
-
-def jit_inline(f):
-    """A small kernel inlined where it is called (numba IR inlining, no call overhead)."""
-    return njit(inline='always', **JIT_OPTIONS)(f) if HAVE_NUMBA else f
+# The decorators (_jit, jit_borrowed, jit_inline, ...) and their options: dea_twin.model.jit.
 
 
 # The five two-point elements of a taxel (S_i1, DE_i1, DE_i2, S_i2, B_i): the local x slot
