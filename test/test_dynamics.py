@@ -1,4 +1,4 @@
-"""The time response (MODEL.md 10; dea_twin/model/dynamics.py, integrator.py, response.py).
+"""The time response (MODEL.md 10; dea_twin/model/dynamics.py, integrator/, response.py).
 
 Each test checks against something independent of the integrator: the static solver,
 closed forms, a dense scipy.linalg.eigh of a finite-difference Hessian, or MODEL.md's
@@ -482,8 +482,8 @@ def test_a_chain_of_advance_takes_the_steps_of_one_simulate():
 
 def test_segment_interpolation_is_the_integrator_s_own_output():
     """integrate(..., overshoot=True): the last step ends past the end; the state
-    interpolated in it (segment_state) at an output time equals that output, and at its
-    end the final state."""
+    interpolated in it (the Segment called at a time) at an output time equals that output,
+    and at its end the final state."""
     twin = twin_of(mass_damping=60.0, electrode_resistance=1e6, de_relaxation_strength=0.3)
     d = response.dynamic_system(twin.system)
     y0 = response.initial_state(twin, d)
@@ -494,11 +494,11 @@ def test_segment_interpolation_is_the_integrator_s_own_output():
     seg = raw.segment
     assert raw.code == integrator.OK and seg is not None
     assert seg.t0 < t_out[-1] <= seg.t1 == final.t
-    q, v, e, Q = integrator.segment_state(seg, t_out[-1], d.n, d.N)
+    q, v, e, Q = seg(t_out[-1])
     assert_allclose(q, raw.q[-1], rtol=0, atol=1e-15)
     assert_allclose(v, raw.v[-1], rtol=1e-12, atol=1e-15)
     assert_allclose(Q, raw.Q[-1], rtol=1e-12)
-    q1, v1, e1, Q1 = integrator.segment_state(seg, seg.t1, d.n, d.N)
+    q1, v1, e1, Q1 = seg(seg.t1)
     assert_allclose(q1, final.q, rtol=0, atol=1e-15)
     assert_allclose(e1, final.e, rtol=0, atol=1e-15)
     # without overshoot the steps end on the last output time

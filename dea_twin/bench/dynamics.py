@@ -178,7 +178,7 @@ def work_precision(repeats: int = 3, quick: bool = False) -> list[dict]:
         s = raw.q[:, d.stroke_index] - twin.reference.reference_y
         records.append({'method': OUR_SCHEMES[scheme], 'scheme': scheme, 'rtol': rtol,
                         'wall_s': wall, 'error': float(np.max(np.abs(s - s_ref))) / scale,
-                        'ok': raw.code == 0, 'steps': raw.steps,
+                        'ok': raw.code == integrator.OK, 'steps': raw.steps,
                         'newton': raw.newton_iterations,
                         'factorisations': raw.factorisations,
                         'reference_cross_check': cross})

@@ -37,7 +37,7 @@ from functools import cached_property
 import numpy as np
 
 from . import dynamics_kernels as kern
-from .dynamics_kernels import PACKED_FIELDS, Constants  # noqa: F401  (the record, re-exported)
+from .dynamics_kernels import Constants
 from .energy import SceneTerms, band_to_dense
 from .errors import SceneError
 from .geometry import BLOCK, Q_GX, Q_GY, Q_TH

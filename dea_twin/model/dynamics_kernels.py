@@ -52,8 +52,6 @@ class Constants(NamedTuple):
     e_ref: float            # [J] the solver's energy unit
 
 
-PACKED_FIELDS = Constants._fields
-
 
 @jit_inline
 def segments(q, P, L, UX, UY, UT, sc):
@@ -76,13 +74,23 @@ def segments(q, P, L, UX, UY, UT, sc):
             UT[i, t] = (UX[i, t] * rc1 - UY[i, t] * rc0) if (t == 1 or t == 2) else 0.0
 
 
-@jit
-def lengths(q, P, L):
-    """L (N, 5) [m] of every segment at q (allocates its scratch)."""
-    N = L.shape[0]
+@jit_inline
+def geometry(q, P):
+    """(L, UX, UY, UT), each (N, 5), at q (:func:`segments`), allocated: for the entry
+    points that own their arrays."""
+    N = P.r.shape[0]
+    L = np.empty((N, 5))
     UX = np.empty((N, 5))
     UY = np.empty((N, 5))
     UT = np.empty((N, 5))
+    segments(q, P, L, UX, UY, UT, local_scratch())
+    return L, UX, UY, UT
+
+
+@jit
+def lengths(q, P, L):
+    """L (N, 5) [m] of every segment at q (allocates its scratch)."""
+    UX, UY, UT = np.empty_like(L), np.empty_like(L), np.empty_like(L)
     segments(q, P, L, UX, UY, UT, local_scratch())
 
 
@@ -161,11 +169,7 @@ def seg_scatter(coef, UX, UY, UT, g):
 def length_gradients(q, P, G):
     """G (N, 5, n) += grad l_j of every segment at q (G zeroed by the caller)."""
     N = G.shape[0]
-    L = np.empty((N, 5))
-    UX = np.empty((N, 5))
-    UY = np.empty((N, 5))
-    UT = np.empty((N, 5))
-    segments(q, P, L, UX, UY, UT, local_scratch())
+    _, UX, UY, UT = geometry(q, P)
     cols = np.empty(5, np.int64)
     vals = np.empty(5)
     for i in range(N):
@@ -273,13 +277,8 @@ def fold(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
 @jit
 def capacitance_rate(q, v, P, out):
     """dC_i/dt = dC/dlbar (grad lbar . q') [F/s] into out (N,)."""
-    r = P.r
-    N = r.shape[0]
-    L = np.empty((N, 5))
-    UX = np.empty((N, 5))
-    UY = np.empty((N, 5))
-    UT = np.empty((N, 5))
-    segments(q, P, L, UX, UY, UT, local_scratch())
+    N = P.r.shape[0]
+    L, UX, UY, UT = geometry(q, P)
     C = np.empty(N)
     cols = np.empty(5, np.int64)
     vals = np.empty(5)

@@ -1,4 +1,4 @@
-"""Dense output: the state at any time inside an accepted step (cf. diffrax's ``DenseInterpolation``).
+"""Dense output: the state at any time inside an accepted step (cf. diffrax's interpolations).
 
 Inertial: the quintic Hermite interpolant of q, e and Q on each step (values, first and
 second derivatives at both ends: q'' from the stage, e'' and Q'' from the branch and

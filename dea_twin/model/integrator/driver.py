@@ -16,6 +16,7 @@ import numpy as np
 
 from ..dynamics import INERTIAL, DynamicSystem, DynState
 from ..geometry import BANDWIDTH
+from ..status import Status
 from .dense import Segment
 from .march import compiled_integrate
 from .records import (M_RATES, N_STATS, OK, PULL_IN, S_FACTORISATIONS, S_H, S_NEWTON, S_OUTPUTS,
@@ -77,7 +78,7 @@ class RawTrajectory:
     Q: np.ndarray        # (K, N)
     dissipated: np.ndarray   # (K,)
     work: np.ndarray     # (K,)
-    code: int            # OK, PULL_IN, STEP_FAILED, BRANCH_LOST, MAX_STEPS
+    code: Status         # OK (INTEGRATED), PULL_IN, STEP_FAILED, BRANCH_LOST (FOLD), MAX_STEPS
     event_time: float    # time of the pull-in / failure [s] (nan: none)
     event_taxel: int     # taxel of a pull-in (0-based; -1: none)
     steps: int
@@ -133,7 +134,8 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
         first = RawTrajectory(t=t_out[:1].copy(), q=y0.q[None].copy(), v=y0.v[None].copy(),
                               e=np.asarray(y0.e, float).reshape(1, dsys.N, 4).copy(),
                               Q=y0.Q[None].copy(), dissipated=np.array([y0.dissipated]),
-                              work=np.array([y0.work]), code=OK, event_time=float('nan'),
+                              work=np.array([y0.work]), code=Status(OK),
+                              event_time=float('nan'),
                               event_taxel=-1, steps=0, rejected=0, newton_iterations=0,
                               wall_time=0.0)
         if rest is None:
@@ -194,7 +196,8 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
     K = int(stats[S_OUTPUTS])
     h_next = float(stats[S_H]) if not o.fixed_step and stats[S_H] > 0 else y0.h
     raw = RawTrajectory(t=t_out[:K].copy(), q=out.q[:K], v=out.v[:K], e=out.e[:K],
-                        Q=out.Q[:K], dissipated=out.E[:K, 0], work=out.E[:K, 1], code=int(code),
+                        Q=out.Q[:K], dissipated=out.E[:K, 0], work=out.E[:K, 1],
+                        code=Status(int(code)),
                         event_time=float(stats[S_T_EVENT]) if code != OK else float('nan'),
                         event_taxel=int(stats[S_TAXEL]) if code == PULL_IN else -1,
                         steps=int(stats[S_STEPS]), rejected=int(stats[S_REJECTED]),

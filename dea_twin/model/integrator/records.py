@@ -30,13 +30,20 @@ import numpy as np
 from .. import kernels
 from ..geometry import BANDWIDTH
 from ..jit import jit_inline
+from ..status import Status
 
-# Return codes of the compiled loop (:attr:`RawTrajectory.code`).
-OK, PULL_IN, STEP_FAILED, BRANCH_LOST, MAX_STEPS = 0, 1, 2, 3, 4
+# Return codes of the compiled loop (:attr:`RawTrajectory.code`), members of the model's
+# one status table (as plain ints, which numba compiles as constants).
+OK = Status.INTEGRATED.value            # the last output time was reached
+PULL_IN = Status.PULL_IN.value          # an event: a DE lost its stiffness (.events)
+STEP_FAILED = Status.STEP_FAILED.value  # no step above the smallest meets the target
+BRANCH_LOST = Status.FOLD.value         # quasi-static: the stage tangent is not positive
+#                                         definite (the static branch ends at a fold)
+MAX_STEPS = Status.MAX_STEPS.value      # the attempts ran out before the last output
 # Slots of Outputs.stats.
-(S_STEPS, S_REJECTED, S_NEWTON, S_FAILED_STAGES, S_H, S_T_EVENT, S_TAXEL, S_OUTPUTS,
- S_FACTORISATIONS, S_T_START, S_T_END) = range(11)
 N_STATS = 11
+(S_STEPS, S_REJECTED, S_NEWTON, S_FAILED_STAGES, S_H, S_T_EVENT, S_TAXEL, S_OUTPUTS,
+ S_FACTORISATIONS, S_T_START, S_T_END) = range(N_STATS)
 # Slots of Memory.flags.
 M_C, M_ETA, M_FACTOR, M_REJECTED, M_RATES = range(5)
 

@@ -32,9 +32,13 @@ from ..dynamics_kernels import (add_outer, electrodes, fold, powers, seg_rates, 
                                 segments, slots, work_power)
 from ..geometry import BANDWIDTH
 from ..jit import jit_borrowed, jit_inline
+from ..status import Status
 
-# Codes of a stage solve.
-CONVERGED, NOT_CONVERGED, NOT_POSITIVE_DEFINITE, NOT_FINITE = 0, 1, 2, 3
+# Codes of a stage solve, members of the model's status table (plain ints for numba).
+CONVERGED = Status.CONVERGED.value
+NOT_CONVERGED = Status.MAX_ITERATIONS.value        # no contraction, or out of iterations
+NOT_POSITIVE_DEFINITE = Status.SADDLE.value        # the stage tangent is not positive definite
+NOT_FINITE = Status.NOT_FINITE.value
 
 
 @jit_inline
