@@ -158,3 +158,11 @@ def test_a_segment_reproduces_a_quintic_and_refuses_times_outside_it():
         seg(t1 + 1e-6)
     with pytest.raises(ValueError, match='does not match'):
         dense.segment_state(seg, t0, n + 1, N)
+
+
+def test_a_dynamic_system_is_built_from_a_system_only():
+    from dea_twin.model.dynamics import DynamicSystem
+    scene = dea_twin.load_scene(None, taxels=3)
+    with pytest.raises(TypeError, match='must be a dea_twin System'):
+        DynamicSystem(scene)
+    assert isinstance(dea_twin.Twin(scene).system.dynamic, DynamicSystem)

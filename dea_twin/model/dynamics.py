@@ -40,10 +40,10 @@ from . import dynamics_kernels as kern
 from .dynamics_kernels import Constants
 from .energy import SceneTerms, band_to_dense
 from .errors import SceneError
-from .geometry import BLOCK, Q_GX, Q_GY, Q_TH
+from .geometry import BLOCK, Q_GX, Q_GY, Q_TH, Geometry
 from .sensing import EPS0, annulus_area
+from .scene import Scene
 from .solver import Scaling
-from .system import System
 
 LEVELS = ('static', 'quasi_static', 'inertial', 'auto')
 INERTIAL, QUASI_STATIC = 0, 1
@@ -106,8 +106,11 @@ class DynamicSystem:
     'tension_only' membrane or 'bistable' bias laws).
     """
 
-    def __init__(self, system: System):
-        if not isinstance(system, System):
+    def __init__(self, system) -> None:
+        # Built by System.dynamic (this module does not import system.py: the System
+        # owns its DynamicSystem), so the check is on what is used: a Scene and a Geometry.
+        if not (isinstance(getattr(system, 'scene', None), Scene)
+                and isinstance(getattr(system, 'geometry', None), Geometry)):
             raise TypeError(f'system must be a dea_twin System, got {type(system).__name__}')
         s = system.scene
         if s.membrane_model != 'linear' or s.bias_model != 'linear':

@@ -122,6 +122,7 @@ def march(y, t, h, task, P, tab, out, mem, w):
         if steps + rejected >= task.max_steps:
             code = MAX_STEPS
             break
+        # -- the stages of an attempt of length hh
         hh = step_length(h, t, t_end, out.t[k_out], level, task)
         c = gam * hh
         if c != c_factor:
@@ -141,6 +142,7 @@ def march(y, t, h, task, P, tab, out, mem, w):
                 stats[S_T_EVENT] = t
                 break
             continue
+        # -- the error norm and the controller (fixed steps: always accepted)
         accepted, h_next = True, h
         if not task.fixed:
             err = local_error(hh, c, task, P, tab, mem, w)
@@ -154,6 +156,7 @@ def march(y, t, h, task, P, tab, out, mem, w):
                 stats[S_T_EVENT] = t
                 break
             continue
+        # -- accepted: the energies, the events, the outputs in (t, t_new]
         dE, dW = step_energy(hh, level, tab, w)
         t_new = t + hh
         event, index, t_event = first_event(t, hh, y.crossed, task, P, tab, w)
@@ -168,6 +171,7 @@ def march(y, t, h, task, P, tab, out, mem, w):
             stats[S_T_EVENT] = t_event
             stats[S_TAXEL] = index
             break
+        # -- advance (the last stage becomes stage 0: first same as last)
         steps += 1
         advance(y, hh, dE, dW, level, w)
         t = t_new
