@@ -14,8 +14,8 @@ from dea_twin.model.activation import effective_de_stiffness
 from dea_twin.model.energy import Energy
 from dea_twin.model.scene import load_scene
 from dea_twin.model.status import APPROXIMATE, FAILURES, HANDOVERS, MESSAGES, Status
-from dea_twin.model.solver import Scaling
 from dea_twin.model.system import System
+from dea_twin.model.trust_region import Scaling
 
 # What recordings, study outputs and `dea-twin solve --json` store (int and name).
 RECORDED = {'CONVERGED': 0, 'MAX_ITERATIONS': 1, 'STEP_TOO_SMALL': 2, 'SADDLE': 3,
@@ -40,10 +40,10 @@ def test_the_sets_partition_sensibly():
     assert all(int(s) < 0 for s in HANDOVERS)     # never a recorded result's number
 
 
-numba = pytest.importorskip('numba')
-
-
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba not installed')
 def test_numba_compares_members_as_ints_and_returns_their_value():
+    import numba
+
     @numba.njit(**kernels.BORROWED_OPTIONS)
     def code(x):
         status = Status.FALLBACK.value

@@ -38,12 +38,13 @@ import numpy as np
 
 from . import dynamics_kernels as kern
 from .dynamics_kernels import Constants
-from .energy import SceneTerms, band_to_dense
+from .energy import SceneTerms
 from .errors import SceneError
 from .geometry import BLOCK, Q_GX, Q_GY, Q_TH, Geometry
+from .linalg import band_to_dense
 from .sensing import EPS0, annulus_area
 from .scene import Scene
-from .solver import Scaling
+from .trust_region import Scaling
 
 LEVELS = ('static', 'quasi_static', 'inertial', 'auto')
 INERTIAL, QUASI_STATIC = 0, 1

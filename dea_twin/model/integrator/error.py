@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import kernels
 from ..dynamics_kernels import dC, seg_rates, seg_scatter
 from ..jit import jit_inline
+from ..linalg import cho_solve
 from .stage import add_stage_rates
 
 NOT_FINITE_ERROR = 1e10      # the normalised error of an estimate that is not finite
@@ -79,7 +79,7 @@ def local_error(hh, c, task, P, tab, mem, w):
                w.UY, w.UT, P, rhs, w.Ws)
     for j in range(n):
         z[j] = rhs[j] * s[j] / e_ref
-    kernels._cho_solve(mem.bT, mem.dinv, z)
+    cho_solve(mem.bT, mem.dinv, z)
     for j in range(n):
         rhs[j] = s[j] * z[j]
     seg_rates(rhs, w.UX, w.UY, w.UT, Wq)

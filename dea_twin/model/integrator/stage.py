@@ -7,7 +7,7 @@ e and Q are integrated in the same stage as q (not lagged): the stage is one sys
 in q, M (v - psi_v) / c + D v + grad(V + W_stage) = 0, whose tangent
 M / c^2 + D / c + K_stage is a symmetric band (the branch folded into each segment's
 spring, :func:`~dea_twin.model.dynamics_kernels.fold`), factorised by the compiled banded
-Cholesky of :mod:`dea_twin.model.kernels`. The Newton iteration on it is simplified: the
+Cholesky of :mod:`dea_twin.model.linalg`. The Newton iteration on it is simplified: the
 factor is kept across iterations, all stages and following steps while the step is the
 same and the iteration contracts by at least 2 per iteration, else re-evaluated at the
 current iterate. The tangent drops two small non-symmetric terms (dD/dq q', and the
@@ -32,6 +32,8 @@ from ..dynamics_kernels import (add_outer, electrodes, fold, powers, seg_rates, 
                                 segments, slots, work_power)
 from ..geometry import BANDWIDTH
 from ..jit import jit_borrowed, jit_inline
+from ..kernels import SCRATCH_L
+from ..linalg import back_solve, cho_solve, cholesky_scaled
 from ..status import Status
 
 # Codes of a stage solve, members of the model's status table (plain ints for numba).
@@ -122,14 +124,14 @@ def solve_stage(si, c, task, P, mem, w):
             z[j] = -g[j] * s[j] * ie
         if new:
             fresh += 1
-            if not kernels._cholesky(bT, bT, w.Hz, dinv, s, e_ref, z, sc):
+            if not cholesky_scaled(bT, bT, w.Hz, dinv, s, e_ref, z, sc[SCRATCH_L]):
                 factor[0] = 0
                 code, its = NOT_POSITIVE_DEFINITE, it + 1
                 break
-            kernels._back_solve(bT, dinv, z)
+            back_solve(bT, dinv, z)
             factor[0] = 1
         else:
-            kernels._cho_solve(bT, dinv, z)
+            cho_solve(bT, dinv, z)
         dz = 0.0
         for j in range(n):
             dz = max(dz, abs(z[j]))
