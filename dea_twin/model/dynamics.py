@@ -108,8 +108,8 @@ class DynamicSystem:
     """
 
     def __init__(self, system) -> None:
-        # Built by System.dynamic (this module does not import system.py: the System
-        # owns its DynamicSystem), so the check is on what is used: a Scene and a Geometry.
+        # Built by the twin's Clock (this module does not import system.py: no cycle), so
+        # the check is on what is used: a Scene and a Geometry.
         if not (isinstance(getattr(system, 'scene', None), Scene)
                 and isinstance(getattr(system, 'geometry', None), Geometry)):
             raise TypeError(f'system must be a dea_twin System, got {type(system).__name__}')
