@@ -14,7 +14,7 @@ def test_hot_kernels_are_compiled_without_reference_counts():
     what they compute is checked by the rest of the suite against references."""
     from dea_twin.model.integrator import march, stage
     hot = (kernels._evaluate, linalg.cholesky_scaled, linalg.cho_solve, linalg.back_solve,
-           linalg.dot, kernels._cholesky, kernels._newton, kernels._newton_short,
+           linalg.dot, kernels._newton, kernels._newton_short,
            kernels._newton_command, stage.solve_stage, march.march)
     for f in hot:
         assert f.targetoptions.get('_nrt') is False, f.py_func.__name__

@@ -9,10 +9,10 @@ comparison on the pinned numba version.
 import numpy as np
 import pytest
 
-from dea_twin.model import kernels
+from dea_twin import load_scene
+from dea_twin.model import jit, kernels
 from dea_twin.model.activation import effective_de_stiffness
 from dea_twin.model.energy import Energy
-from dea_twin import load_scene
 from dea_twin.model.status import APPROXIMATE, FAILURES, HANDOVERS, MESSAGES, Status
 from dea_twin.model.system import System
 from dea_twin.model.trust_region import Scaling
@@ -44,7 +44,7 @@ def test_the_sets_partition_sensibly():
 def test_numba_compares_members_as_ints_and_returns_their_value():
     import numba
 
-    @numba.njit(**kernels.BORROWED_OPTIONS)
+    @numba.njit(**jit.BORROWED_OPTIONS)
     def code(x):
         status = Status.FALLBACK.value
         if x > 0.0:
@@ -53,7 +53,7 @@ def test_numba_compares_members_as_ints_and_returns_their_value():
             status = Status.NOT_FINITE.value
         return status
 
-    @numba.njit(**kernels.BORROWED_OPTIONS)
+    @numba.njit(**jit.BORROWED_OPTIONS)
     def is_converged(status):
         return status == Status.CONVERGED
 

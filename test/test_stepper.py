@@ -165,4 +165,4 @@ def test_a_dynamic_system_is_built_from_a_system_only():
     scene = dea_twin.load_scene(None, taxels=3)
     with pytest.raises(TypeError, match='must be a dea_twin System'):
         DynamicSystem(scene)
-    assert isinstance(dea_twin.Twin(scene).system.dynamic, DynamicSystem)
+    assert isinstance(dea_twin.Twin(scene).clock.dynamic, DynamicSystem)

@@ -397,7 +397,7 @@ certificate re-checks the answer, including the antisymmetric modes the pin cann
   ~2x faster than LAPACK `dpbtrf` on the (11, n) layout here, scaling included).
 * The compiled kernels on the hot paths (the energy kernel, the Cholesky and its solves,
   the Newton loops, the time stepper) allocate nothing and are compiled without numba's
-  reference counting (`kernels.BORROWED_OPTIONS`): numba increments and decrements,
+  reference counting (`jit.BORROWED_OPTIONS`): numba increments and decrements,
   atomically, the count of every array a compiled function touches on each call, and
   its pruning pass removes them only in a function with no call, view or early return;
   perf put a quarter of all samples of a step response on those two instructions.

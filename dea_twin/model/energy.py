@@ -33,8 +33,6 @@ from . import kernels as _kernels
 from .geometry import (AX, AY, BANDWIDTH, BX, BY, EX, EY, FX, FY, GX, GY, N_LOCAL, TH,
                        Geometry)
 from .laws import linear_law, tension_only_law
-# Its home is linalg.py; re-exported for dynamics.py, which imports it from here.
-from .linalg import band_to_dense  # noqa: F401
 
 N_SPRINGS = 5  # S_i1, DE_i1, DE_i2, S_i2, B_i
 

@@ -39,11 +39,8 @@ import threading
 
 import numpy as np
 
-from .jit import (BORROWED_OPTIONS, FASTMATH, HAVE_NUMBA, JIT_OPTIONS,  # noqa: F401
-                  jit_borrowed, jit_inline)
+from .jit import HAVE_NUMBA, jit_borrowed, jit_inline
 from .jit import jit as _jit
-from .jit import jit_fast as _jit_fast
-from .jit import jit_fast_borrowed as _jit_fast_borrowed
 
 try:  # numba is optional: the numpy path is always there
     from numba import literal_unroll
@@ -52,8 +49,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
         return values
 
 from .geometry import BANDWIDTH, N_LOCAL
-from .linalg import PIVOT_FLOOR  # noqa: F401  (its former home, for importers not yet moved)
-from .linalg import back_solve, cho_solve, cholesky_scaled
+from .linalg import back_solve, cholesky_scaled
 from .status import Status
 
 BACKENDS = ('numpy', 'numba')
@@ -478,19 +474,6 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
             if order >= 1:
                 g[j] += gg[j]
     return V
-
-
-# The former names of the linear algebra (now dea_twin.model.linalg), for integrator.py
-# until the stepper's split calls linalg itself (issue 20); to be removed after the merge.
-_cho_solve = cho_solve
-_back_solve = back_solve
-
-
-@jit_borrowed
-def _cholesky(A, R, Hz, dinv, s, e_ref, y, sc):
-    """:func:`dea_twin.model.linalg.cholesky_scaled` with the work row of sc
-    (:func:`local_scratch`)."""
-    return cholesky_scaled(A, R, Hz, dinv, s, e_ref, y, sc[SCRATCH_L])
 
 
 @jit_borrowed
