@@ -316,15 +316,18 @@ def advance_rate(time_steps=(1e-3, 1e-4), seconds: float = 1.0) -> list[dict]:
     return records
 
 
-NODE_PHASES = {'ringing': 0.002, 'settled': 0.0}   # step_rate's --toggle [s] per phase
+# step_rate's --toggle [s of simulated time] per phase: ringing, a step and back every
+# 20 ms (the 107 Hz mode, ~3 % damped, rings for ~50 ms, so the array never settles)
+NODE_PHASES = {'ringing': 0.02, 'settled': 0.0}
 
 
 def node_rates(time_steps=(1e-3, 1e-4), seconds: float = 6.0) -> list[dict]:
     """The running node's achieved real-time factor at each time_step (real_time_factor 0:
     as fast as it can), from its /diagnostics: :mod:`dea_twin.ros.step_rate` in a child
     process on loopback DDS, a ROS_DOMAIN_ID in 100..140; per phase of NODE_PHASES
-    ('ringing': the step command to taxel 2 and back every 2 ms, so the array never
-    settles; 'settled': no command). A failed run gives a record with 'error'."""
+    ('ringing': the step command to taxel 2 and back every 20 ms of simulated time, so
+    the array never settles; 'settled': no command). A failed run gives a record with
+    'error'."""
     import subprocess
     import sys
     from ..ros.env import own_domain
@@ -554,8 +557,10 @@ def markdown(rec: dict, default_rtol: float) -> str:
     if rec.get('node'):
         s.append('\nThe running node (`dea-twin run config/three_taxel_dynamic.yaml --ros-args -p '
                  'time_step:=DT -p real_time_factor:=0`, loopback DDS; '
-                 '`python -m dea_twin.ros.step_rate`, ringing: `--toggle 0.002`, the step '
-                 'command and back every 2 ms; settled: no command, so a batch is capped at '
+                 f"`python -m dea_twin.ros.step_rate`, ringing: `--toggle {NODE_PHASES['ringing']:g}`, "
+                 f"the step command and back every {NODE_PHASES['ringing'] * 1e3:g} ms of "
+                 'simulated time, so it also publishes every step to that subscriber; '
+                 'settled: no command, so a batch is capped at '
                  '20 ms of simulated time, docs/ROS.md): the achieved factor it reports in '
                  '/diagnostics, and the slope of its sim_time over the messages\' arrival:\n')
         s.append('| time_step [ms] | phase | achieved factor (reported) | steps/s '

@@ -230,9 +230,13 @@ def run(twin, t_rel: np.ndarray, u: np.ndarray, is_voltage: bool, rtol: float, o
     check_pull_in(twin, u)
     y0 = initial_state(twin, dsys)
     old = held_voltage(twin)
-    if not np.array_equal(old, u):
-        # a new command is a step in the input: the steps start small again (the kept
-        # step size is for a held command's next call)
+    changed = old != u
+    if np.any(changed & ~(dsys.R > 0)):
+        # a new command on an ideal source is a step of the DE voltage, a jump in the
+        # mechanics' input: the steps start small again. Behind an electrode resistance
+        # the charge is continuous (only Q' jumps), so the kept step size stands and the
+        # error control cuts it where needed: a controller that changes its command every
+        # step (a 1 kHz loop) then costs ~2x a held command, not ~6x (docs/DYNAMICS.md)
         y0 = replace(y0, h=0.0)
     # An ideal source sets the DE voltage at once: its work is the jump of V at q0.
     a_old = dsys.activation(dsys.de_voltage(y0.q, y0.Q, old))

@@ -11,7 +11,12 @@ loopback DDS against a client in this process:
   closed loop runs at (1 ms of simulated time per step);
 - **real time** (real_time_factor 1): the client sends the step once and listens for
   ``--seconds``; reported: the share of the simulated 1 ms steps that arrived, stamps
-  repeated, the largest gap between stamps.
+  repeated, the largest gap between stamps;
+- **closed loop in real time** (real_time_factor 1): the client answers every state with
+  a new command (CLOSED_LOOP_VOLTAGE, a 5 Hz sine on taxel 2 read at the state's stamp:
+  a command that changes every step, as a controller's does), for ``--seconds``;
+  reported as real time, plus the commands sent and the simulated seconds the node made
+  per wall second (1.0: it kept real time with a new command every step).
 """
 
 from __future__ import annotations
@@ -106,12 +111,62 @@ def real_time(env: dict, seconds: float) -> dict:
     finally:
         node.destroy_node()
         _stop(proc)
-    stamps = [_stamp_ns(m) for m in states]
+    return {'seconds': seconds, **_delivery([_stamp_ns(m) for m in states])}
+
+
+def closed_loop_voltage(t: float) -> list[float]:
+    """The closed loop's command at simulated time t [s]: 3 kV +- 0.5 kV at 5 Hz on taxel 2."""
+    import math
+    return [0.0, 3000.0 + 500.0 * math.sin(2 * math.pi * 5.0 * t), 0.0]
+
+
+def closed_loop(env: dict, seconds: float) -> dict:
+    """Real time with a new command answering every state (module docstring)."""
+    import rclpy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from .topics import COMMAND_QOS
+    proc = _start(env, 'real_time_factor:=1.0')
+    node = rclpy.create_node('dea_twin_loop_closed')
+    got: list = []
+    answering = [False]
+    pub = node.create_publisher(Float64MultiArray, '/dea_twin/voltage', COMMAND_QOS)
+
+    def on_state(msg) -> None:
+        got.append(msg)
+        if answering[0]:
+            pub.publish(Float64MultiArray(data=closed_loop_voltage(_stamp_ns(msg) * 1e-9)))
+
+    every = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                       reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(JointState, '/dea_twin/joint_states', on_state, every)
+    try:
+        if not _wait(node, lambda: pub.get_subscription_count() > 0 and got, STARTUP_LIMIT):
+            raise RuntimeError('the twin did not come up')
+        first = len(got)
+        answering[0] = True
+        w0 = time.perf_counter()
+        _wait(node, lambda: False, seconds)
+        wall = time.perf_counter() - w0
+        answering[0] = False
+        states = got[first:]
+    finally:
+        node.destroy_node()
+        _stop(proc)
+    rec = _delivery([_stamp_ns(m) for m in states])
+    rec.update(seconds=seconds, commands=len(states),
+               simulated_per_wall=(rec['steps_spanned'] * 1e-3 / wall) if wall > 0 else float('nan'))
+    return rec
+
+
+def _delivery(stamps: list[int]) -> dict:
+    """Which 1 ms steps a list of received stamps [ns] holds."""
     span_steps = (stamps[-1] - stamps[0]) / 1e6 + 1 if stamps else 0
     distinct = len(set(stamps))
     gaps = [(b - a) / 1e6 for a, b in zip(stamps, stamps[1:])]
-    return {'seconds': seconds, 'states': len(states), 'distinct_stamps': distinct,
-            'steps_spanned': span_steps,
+    return {'states': len(stamps), 'distinct_stamps': distinct, 'steps_spanned': span_steps,
             'delivered': distinct / span_steps if span_steps else float('nan'),
             'repeated': len(stamps) - distinct, 'max_gap_ms': max(gaps) if gaps else float('nan')}
 
@@ -134,17 +189,22 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     rclpy.init()
     try:
-        rec = {'lockstep': lockstep(env, args.steps), 'real_time': real_time(env, args.seconds)}
+        rec = {'lockstep': lockstep(env, args.steps), 'real_time': real_time(env, args.seconds),
+               'closed_loop': closed_loop(env, args.seconds)}
     finally:
         rclpy.try_shutdown()
     if args.json:
         print(json.dumps(rec))
     else:
-        ls, rt = rec['lockstep'], rec['real_time']
+        ls, rt, cl = rec['lockstep'], rec['real_time'], rec['closed_loop']
         print(f"lockstep: {ls['states']} states for {ls['steps']} commands, "
               f"{ls['ms_per_step']:.3f} ms per step ({ls['real_time_factor']:.2f}x real time)")
         print(f"real time: {100 * rt['delivered']:.1f} % of {rt['steps_spanned']:.0f} steps "
               f"delivered, {rt['repeated']} repeated, largest gap {rt['max_gap_ms']:.1f} ms")
+        print(f"closed loop in real time: {100 * cl['delivered']:.1f} % of "
+              f"{cl['steps_spanned']:.0f} steps delivered, {cl['commands']} commands, "
+              f"{cl['simulated_per_wall']:.2f} simulated s per wall s, largest gap "
+              f"{cl['max_gap_ms']:.1f} ms")
     return 0
 
 

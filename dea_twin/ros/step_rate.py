@@ -12,7 +12,10 @@ steps as fast as it can, so the factor is the most it can do: >= 1 means it keep
 time at that time_step; with a factor asked, ``behind`` counts the reports that say the
 node fell behind it (a WARN). The twin holds its start command (at rest), or with
 ``--toggle S`` a step of STEP_VOLTAGE on taxel 2 and back to 0, in turn every S seconds
-of wall time, so it rings (an integrator step costs more then: the factor in motion).
+of simulated time (read from the stamps of ``~/strokes_stamped``, which this tool then
+subscribes to, as a controller would), so it rings (an integrator step costs more then:
+the factor in motion). Toggling by wall time made the load depend on the node's own
+speed: the slower it ran, the more commands fell on each simulated second.
 Prints the last factor reported and the slope of sim_time over the messages' arrival
 times.
 """
@@ -33,15 +36,18 @@ STEP_VOLTAGE = (0.0, 3000.0, 0.0)   # [V] the --toggle command (the bench's step
 
 def listen(seconds: float, toggle: float = 0.0) -> list[tuple[float, float, float | None, bool]]:
     """(arrival [s, wall], sim_time [s], achieved factor or None, says 'behind') of every
-    twin status; ``toggle`` > 0: the step command and 0 V in turn every ``toggle`` [s]."""
+    twin status; ``toggle`` > 0: the step command and 0 V in turn every ``toggle`` [s] of
+    simulated time (the stamps of ~/strokes_stamped)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from .topics import COMMAND_QOS, DIAGNOSTICS_QOS
+    from .topics import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS
     node = rclpy.create_node('dea_twin_step_rate')
     voltage = node.create_publisher(Float64MultiArray, '/dea_twin/voltage', COMMAND_QOS)
     seen: list[tuple[float, float, float | None, bool]] = []
+    toggles = {'next': None, 'step': False}
 
     def on(msg) -> None:
         now = time.perf_counter()
@@ -52,19 +58,28 @@ def listen(seconds: float, toggle: float = 0.0) -> list[tuple[float, float, floa
                 seen.append((now, float(kv['sim_time']), float(rtf) if rtf else None,
                              st.message.startswith('behind')))
 
+    def on_state(msg) -> None:
+        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        if not seen:
+            return
+        if toggles['next'] is None:
+            toggles['next'] = t
+        if t >= toggles['next']:
+            toggles['step'] = not toggles['step']
+            voltage.publish(Float64MultiArray(data=list(STEP_VOLTAGE) if toggles['step']
+                                              else [0.0] * 3))
+            toggles['next'] = t + toggle
+
     node.create_subscription(DiagnosticArray, '/diagnostics', on, DIAGNOSTICS_QOS)
+    if toggle > 0:
+        node.create_subscription(JointState, '/dea_twin/strokes_stamped', on_state, STATE_QOS)
     # the window starts at the node's first report (its start-up is not its step rate)
     start = time.perf_counter() + START_TIMEOUT
     while not seen and time.perf_counter() < start:
         rclpy.spin_once(node, timeout_sec=0.05)
     end = time.perf_counter() + seconds
-    sent, step = time.perf_counter() - toggle, False
     while seen and time.perf_counter() < end:
-        if toggle > 0 and time.perf_counter() >= sent + toggle:
-            step = not step
-            voltage.publish(Float64MultiArray(data=list(STEP_VOLTAGE) if step else [0.0] * 3))
-            sent = time.perf_counter()
-        rclpy.spin_once(node, timeout_sec=min(0.05, toggle / 4) if toggle > 0 else 0.05)
+        rclpy.spin_once(node, timeout_sec=0.05)
     node.destroy_node()
     return seen
 
@@ -112,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--real-time-factor', type=float, default=0.0,
                     help='the factor asked (default 0: as fast as the node can)')
     ap.add_argument('--toggle', type=float, default=0.0,
-                    help='a step command and back every S s of wall time (default 0: at rest)')
+                    help='a step command and back every S s of simulated time (default 0: at rest)')
     ap.add_argument('--seconds', type=float, default=6.0)
     ap.add_argument('--domain', type=int, default=None,
                     help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 60 + pid % 40)')
