@@ -18,6 +18,7 @@ Each returns a list of records (dicts), for ``make bench`` to write.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 
@@ -313,7 +314,41 @@ def advance_rate(time_steps=(1e-3, 1e-4), seconds: float = 1.0) -> list[dict]:
                             'achieved_factor': (twin.state.t - t_sim0) / wall,
                             'per_step_us': wall / calls * 1e6,
                             'integrator_us': integ / calls * 1e6})
+        records.append(_changing(dt))
     return records
+
+
+CHANGING_STEPS = 300     # calls of the 'changing' phase (a new command every call)
+
+
+def changing_command(t: float) -> np.ndarray:
+    """The 'changing' phase's command at time t [s]: 3 kV +- 0.5 kV at 5 Hz on taxel 2, as
+    the closed loop of dea_twin/ros/loop.py sends it (a new value every step)."""
+    return np.array([0.0, 3000.0 + 500.0 * math.sin(2 * math.pi * 5.0 * t), 0.0])
+
+
+def _changing(dt: float) -> dict:
+    """A controller's pattern: a new command every call, CHANGING_STEPS calls from rest;
+    timed, and its strokes against the same chain at rtol 1e-9 (max_error_m)."""
+    def chain(rtol=None):
+        twin = _step_twin()
+        strokes, integ = [], 0.0
+        t0 = time.perf_counter()
+        for k in range(CHANGING_STEPS):
+            st = twin.advance(dt, voltage=changing_command(k * dt), rtol=rtol)
+            strokes.append(st.stroke)
+            integ += st.result.solve_time
+        return np.array(strokes), time.perf_counter() - t0, integ
+    chain()                                      # warm: the first command's static solve
+    got, wall, integ = chain()
+    ref = chain(1e-9)[0]
+    return {'time_step_s': dt, 'phase': 'changing', 'calls': CHANGING_STEPS,
+            'simulated_s': CHANGING_STEPS * dt, 'wall_s': wall,
+            'achieved_factor': CHANGING_STEPS * dt / wall,
+            'per_step_us': wall / CHANGING_STEPS * 1e6,
+            'integrator_us': integ / CHANGING_STEPS * 1e6,
+            'max_error_m': float(np.max(np.abs(got - ref))),
+            'max_stroke_m': float(np.max(np.abs(ref)))}
 
 
 # step_rate's --toggle [s of simulated time] per phase: ringing, a step and back every
@@ -554,6 +589,13 @@ def markdown(rec: dict, default_rtol: float) -> str:
         s.append(f"| {r['time_step_s'] * 1e3:g} | {r['phase']} | {r['calls']} | "
                  f"{r['per_step_us']:.0f} | {r['integrator_us']:.0f} | "
                  f"{r['achieved_factor']:.3g} |")
+    changing = [r for r in rec['advance'] if r['phase'] == 'changing']
+    if changing:
+        s.append('\n"changing": a new command every call (3 kV +- 0.5 kV at 5 Hz on taxel 2, '
+                 "a controller's pattern) from rest; its largest stroke error against the same "
+                 'chain at rtol 1e-9: ' + '; '.join(
+                     f"{r['max_error_m']:.2g} m of a {r['max_stroke_m'] * 1e6:.2g} um stroke at "
+                     f"{r['time_step_s'] * 1e3:g} ms" for r in changing) + '.')
     if rec.get('node'):
         s.append('\nThe running node (`dea-twin run config/three_taxel_dynamic.yaml --ros-args -p '
                  'time_step:=DT -p real_time_factor:=0`, loopback DDS; '
