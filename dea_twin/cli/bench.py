@@ -77,7 +77,19 @@ def _loop_targets(loop: dict | None) -> list[dict]:
             {'target': 'real time, time_step 1 ms: >= 95 % of the steps delivered, no stamp twice',
              'measured': f"{100 * rt['delivered']:.1f} % of {rt['steps_spanned']:.0f} steps, "
                          f"{rt['repeated']} repeated, largest gap {rt['max_gap_ms']:.1f} ms",
-             'met': rt['delivered'] >= 0.95 and rt['repeated'] == 0}]
+             'met': rt['delivered'] >= 0.95 and rt['repeated'] == 0}] + _closed_loop_target(loop)
+
+
+def _closed_loop_target(loop: dict) -> list[dict]:
+    cl = loop.get('closed_loop')
+    if not cl:
+        return []
+    return [{'target': 'closed loop in real time (a new command answering every 1 ms state): '
+                       'the node keeps real time',
+             'measured': f"{cl['simulated_per_wall']:.2f} simulated s per wall s, "
+                         f"{100 * cl['delivered']:.1f} % of {cl['steps_spanned']:.0f} steps, "
+                         f"{cl['commands']} commands",
+             'met': cl['simulated_per_wall'] >= 0.99 and cl['delivered'] >= 0.95}]
 
 
 def _loop_markdown(loop: dict | None) -> str:
@@ -92,7 +104,14 @@ def _loop_markdown(loop: dict | None) -> str:
             f"{ls['real_time_factor']:.2f}x real time. Real time (real_time_factor 1): a 4 kV "
             f"step, then {rt['seconds']:g} s of listening: {100 * rt['delivered']:.1f} % of the "
             f"{rt['steps_spanned']:.0f} simulated steps arrived, {rt['repeated']} stamps "
-            f"repeated, the largest gap {rt['max_gap_ms']:.1f} ms.\n")
+            f"repeated, the largest gap {rt['max_gap_ms']:.1f} ms."
+            + (f" Closed loop in real time: the client answers every state with a new command "
+               f"(a 5 Hz sine on taxel 2, as a controller changes its output every step) for "
+               f"{loop['closed_loop']['seconds']:g} s: {100 * loop['closed_loop']['delivered']:.1f} % "
+               f"of {loop['closed_loop']['steps_spanned']:.0f} steps delivered, the node made "
+               f"{loop['closed_loop']['simulated_per_wall']:.2f} simulated s per wall s "
+               "(below 1 it slows simulated time rather than skip a step, and says so)."
+               if loop.get('closed_loop') else '') + '\n')
 
 
 LATENCY_TURNS = 2       # runs per set-up, taken in turns (strokes only, every output, ...)
