@@ -86,3 +86,68 @@ def test_the_capacitance_terms_are_sensings_capacitance_and_its_derivatives():
                     scene.de_length, scene.de_thickness)
     assert np.allclose(E0, 1000.0 / scene.de_thickness, rtol=1e-14)
     assert np.all(laws.field(np.full(3, 1000.0), l1 * 1.1, l2 * 1.1, *args[:3]) > E0)
+
+
+# -- the laws in the twin's statics (MODEL.md 11) ------------------------------------------
+from dea_twin import Twin  # noqa: E402
+from dea_twin.model.energy import Energy  # noqa: E402
+from dea_twin.model.errors import DeaTwinError, SceneError  # noqa: E402
+from helpers import assert_verified_minimum, energy_of  # noqa: E402
+
+STRETCHED = dict(prestretch=0.03, bias_stiffness=3e4)     # ~40 % stretch: the laws differ
+
+
+def test_energy_differentiates_with_the_nonlinear_laws():
+    for model in ('neo_hookean', 'gent'):
+        scene = load_scene('config/three_taxel.yaml', membrane_model=model, de_locking=6.0,
+                           silicone_locking=9.0, **STRETCHED)
+        twin = Twin(scene)
+        e = Energy(twin.geometry, np.repeat(scene.de_stiffness[:, None], 2, axis=1))
+        q = twin.state.q + 1e-4 * np.sin(np.arange(twin.state.q.size))
+        V, g, _ = e.evaluate(q)
+        h = 1e-8
+        fd = np.array([(e.value(q + h * d) - e.value(q - h * d)) / (2 * h)
+                       for d in np.eye(q.size)])
+        assert np.allclose(g, fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(g)))
+
+
+def test_a_neo_hookean_array_is_a_verified_minimum_that_scipy_agrees_with():
+    from scipy.optimize import minimize
+    scene = load_scene('config/three_taxel.yaml', membrane_model='neo_hookean', **STRETCHED)
+    twin = Twin(scene)
+    st = twin.update(activation=[0.0, 1.0, 0.3])
+    assert st.ok and st.physical
+    assert_verified_minimum(twin, st)
+    e = energy_of(twin, st)
+    x0 = st.q + 2e-5 * np.cos(np.arange(st.q.size))
+    r = minimize(e.value, x0, jac=e.gradient, method='BFGS', options={'gtol': 1e-10})
+    assert np.max(np.abs(r.x - st.q)) < 1e-8
+    lin = Twin(load_scene('config/three_taxel.yaml', **STRETCHED)).update(activation=[0.0, 1.0, 0.3])
+    assert np.max(np.abs(lin.stroke - st.stroke)) > 1e-6     # the law is not ignored
+
+
+def test_gent_far_from_locking_is_neo_hookean_and_near_it_is_stiffer():
+    act = [1.0, 0.0, 1.0]
+    nh = Twin(load_scene('config/three_taxel.yaml', membrane_model='neo_hookean', **STRETCHED))
+    g_far = Twin(load_scene('config/three_taxel.yaml', membrane_model='gent', de_locking=1e9,
+                            silicone_locking=1e9, **STRETCHED))
+    g_near = Twin(load_scene('config/three_taxel.yaml', membrane_model='gent', de_locking=0.5,
+                             silicone_locking=0.5, **STRETCHED))
+    a, b, c = (t.update(activation=act) for t in (nh, g_far, g_near))
+    assert np.max(np.abs(a.stroke - b.stroke)) < 1e-10
+    assert np.max(np.abs(a.stroke - c.stroke)) > 1e-7 and c.ok
+
+
+@pytest.mark.parametrize('value', [0.0, -1.0, float('nan'), float('inf')])
+def test_hostile_locking_values_are_refused(value):
+    with pytest.raises(SceneError) as e:
+        load_scene('config/three_taxel.yaml', membrane_model='gent', de_locking=value)
+    assert 'de_locking' in str(e.value) and '\n' not in str(e.value)
+
+
+def test_a_prestretch_past_locking_is_refused_never_a_nan():
+    scene = load_scene('config/three_taxel.yaml', membrane_model='gent', de_locking=1e-3,
+                       silicone_locking=1e-3, **STRETCHED)
+    with pytest.raises(DeaTwinError) as e:
+        Twin(scene)
+    assert '\n' not in str(e.value) and 'nan' not in str(e.value).lower()

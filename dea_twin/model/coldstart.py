@@ -20,10 +20,11 @@ import numpy as np
 
 from .errors import EquilibriumError
 from .geometry import BLOCK, Q_GY, Q_TH
-from .trust_region import SolveResult
 from .state import State
 from .static import SolveOptions, StaticSolver
+from .status import Status
 from .system import System
+from .trust_region import SolveResult
 from .validity import check as check_validity, wrap_angle
 
 # Iteration budget of one load step of the cold start: a step that passes a fold
@@ -57,9 +58,17 @@ def solve_reference(system: System, solver: StaticSolver, options: SolveOptions,
             x[Q_TH::BLOCK] = wrap_angle(th)
             result = dataclasses.replace(result, x=x, start=None)   # its move is void
     if not result.ok:
+        s = system.scene
+        if s.membrane_model == 'gent' and result.status == Status.NOT_FINITE:
+            raise EquilibriumError(
+                "reference state (c) not solved: with membrane_model 'gent' a segment is "
+                f'stretched past locking (de_locking {s.de_locking:g}, silicone_locking '
+                f'{s.silicone_locking:g}, prestretch {s.prestretch:g} m); raise the locking '
+                'parameters or lower the prestretch', result)
+        residual = (f', residual {result.residual:.3g} N' if np.isfinite(result.residual)
+                    else '')
         raise EquilibriumError(f'reference state (c) not solved: {result.message} '
-                               f'(after {result.iterations} iterations, residual '
-                               f'{result.residual:.3g} N)', result)
+                               f'(after {result.iterations} iterations{residual})', result)
     return State(q=result.x, activation=zero, voltage=None, result=result,
                  geometry=system.geometry, reference_y=result.x[Q_GY::BLOCK].copy())
 

@@ -32,7 +32,7 @@ import numpy as np
 from . import kernels as _kernels
 from .geometry import (AX, AY, BANDWIDTH, BX, BY, EX, EY, FX, FY, GX, GY, N_LOCAL, TH,
                        Geometry)
-from .laws import linear_law, tension_only_law
+from .laws import gent_law, linear_law, neo_hookean_law, tension_only_law
 
 N_SPRINGS = 5  # S_i1, DE_i1, DE_i2, S_i2, B_i
 
@@ -205,8 +205,12 @@ class Energy:
         if rest_length is not None:
             self.l0 = np.array(rest_length, dtype=float).reshape(s.n, N_SPRINGS)
         self.r = s.spacer_radius
+        self.membrane_model = s.membrane_model
         self.tension_only = s.membrane_model == 'tension_only'
         self.bistable = s.bias_model == 'bistable'
+        # Gent's J_m per membrane column S_i1, DE_i1, DE_i2, S_i2 (MODEL.md 11)
+        self.locking = np.array([s.silicone_locking, s.de_locking, s.de_locking,
+                                 s.silicone_locking])
         self.gap = s.bistable_gap
         self.k_frame = t.k_frame               # the frame springs of the junctions
         self.frame_anchor = t.frame_anchor
@@ -230,15 +234,29 @@ class Energy:
         red.gravity_gradient = None
         return red
 
+    @property
+    def paper_laws(self) -> bool:
+        """True for the paper's laws: linear membranes and linear bias springs."""
+        return self.membrane_model == 'linear' and not self.bistable
+
     def _laws(self, l: np.ndarray):
-        """(N, 5) energy phi and its l-derivatives of every two-point element."""
-        law = tension_only_law if self.tension_only else linear_law
-        phi, dphi, ddphi = (np.broadcast_to(a, l.shape).copy() for a in law(l, self.k, self.l0))
-        if self.bistable:
-            b = bistable_law(l[:, 4], self.k[:, 4], self.l0[:, 4], self.gap)
-            phi[:, 4], dphi[:, 4], ddphi[:, 4] = b
-        elif self.tension_only:      # the bias spring stays a two-sided spring
-            phi[:, 4], dphi[:, 4], ddphi[:, 4] = linear_law(l[:, 4], self.k[:, 4], self.l0[:, 4])
+        """(N, 5) energy phi and its l-derivatives of every two-point element: the
+        membrane columns by ``membrane_model`` (dea_twin/model/laws.py), the bias column
+        linear or bistable."""
+        m = self.membrane_model
+        if m == 'gent':
+            laws = gent_law(l[:, :4], self.k[:, :4], self.l0[:, :4], self.locking)
+        else:
+            law = {'linear': linear_law, 'tension_only': tension_only_law,
+                   'neo_hookean': neo_hookean_law}[m]
+            laws = law(l[:, :4], self.k[:, :4], self.l0[:, :4])
+        phi, dphi, ddphi = (np.empty_like(l) for _ in range(3))
+        for out, a in zip((phi, dphi, ddphi), laws):
+            out[:, :4] = a
+        bias = (bistable_law(l[:, 4], self.k[:, 4], self.l0[:, 4], self.gap) if self.bistable
+                else linear_law(l[:, 4], self.k[:, 4], self.l0[:, 4]))
+        for out, a in zip((phi, dphi, ddphi), bias):
+            out[:, 4] = a
         return phi, dphi, ddphi
 
     def _separations(self, X: np.ndarray):
@@ -258,7 +276,7 @@ class Energy:
         Returns (V, g, H_band), with None for what was not asked for.
         """
         # Backend switch (dea_twin.model.kernels): the compiled kernel for the paper's laws.
-        if _kernels.backend() == 'numba' and not (self.tension_only or self.bistable):
+        if _kernels.backend() == 'numba' and self.paper_laws:
             return _kernels.evaluate(self, q, order)
         X = self.geometry.local(q)
         u, c = self._separations(X)

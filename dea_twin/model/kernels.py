@@ -93,7 +93,7 @@ def set_backend(name: str) -> str:
 
 def supports(energy) -> bool:
     """The compiled kernel covers the paper's laws (linear membranes, linear bias springs)."""
-    return not (energy.tension_only or energy.bistable)
+    return energy.paper_laws
 
 
 class Packed:

@@ -126,7 +126,16 @@ KEYS: tuple[Key, ...] = (
     # Constitutive laws beyond the paper (docs/HARD_CASES.md).
     Key('membrane_model', 'linear', GLOBAL, 'choice', '',
         "membrane segments: 'linear' springs (the paper) or 'tension_only' (a slack "
-        'membrane wrinkles instead of carrying compression)', choices=('linear', 'tension_only')),
+        "membrane wrinkles instead of carrying compression), or pure-shear strips of the same "
+        "small-strain stiffness: 'neo_hookean', 'gent' (locking at de_locking / "
+        "silicone_locking; MODEL.md 11, docs/PHYSICS.md)",
+        choices=('linear', 'tension_only', 'neo_hookean', 'gent')),
+    Key('de_locking', 30.0, GLOBAL, 'positive', '',
+        "Gent locking parameter J_m of the DE segments (membrane_model 'gent')",
+        bounds=(1e-3, 1e9), note='above ~1e9 Gent is neo-Hookean to rounding'),
+    Key('silicone_locking', 30.0, GLOBAL, 'positive', '',
+        "Gent locking parameter J_m of the silicone segments (membrane_model 'gent')",
+        bounds=(1e-3, 1e9), note='above ~1e9 Gent is neo-Hookean to rounding'),
     Key('bias_model', 'linear', GLOBAL, 'choice', '',
         "bias element: 'linear' spring (the paper) or 'bistable' (double well, stable "
         'lengths d_i0 -/+ bistable_gap, stiffness k_B in the wells, -k_B/2 between)',
@@ -339,6 +348,8 @@ class Scene:
     relative_permittivity: float
     de_thickness: np.ndarray
     membrane_model: str
+    de_locking: float
+    silicone_locking: float
     bias_model: str
     bistable_gap: np.ndarray
     max_stretch: float
