@@ -132,7 +132,16 @@ def run(args: argparse.Namespace) -> int:
         print(f'dea-twin record: recording {len(topics)} topics to {args.output}',
               file=sys.stderr, flush=True)
         while rclpy.ok():
-            rclpy.spin_once(node, timeout_sec=0.1)
+            try:
+                rclpy.spin_once(node, timeout_sec=0.1)
+            except Exception:
+                # SIGINT/SIGTERM shut the context down between rclpy.ok() and the wait
+                # set's creation: rcl raises RCLError ("the given context is not valid")
+                # instead of ExternalShutdownException. A requested stop, not a crash
+                # (seen once in ~20 runs of test_recording_round_trip[SIGTERM]).
+                if rclpy.ok():
+                    raise
+                break
             if args.duration is not None and time.monotonic() - t0 >= args.duration:
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
