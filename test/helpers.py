@@ -19,6 +19,16 @@ def assert_allclose(actual, desired, rtol: float = RTOL, atol: float = ATOL, err
     npt.assert_allclose(actual, desired, rtol=rtol, atol=atol, err_msg=err_msg)
 
 
+def dense_to_band(A: np.ndarray, u: int) -> np.ndarray:
+    """LAPACK upper band storage (u + 1, n) of a symmetric band matrix A (n, n): the
+    tests' own, written from LAPACK's layout (not the project's band code)."""
+    n = A.shape[0]
+    ab = np.zeros((u + 1, n))
+    for d in range(min(u, n - 1) + 1):
+        ab[u - d, d:] = np.diag(A, d)
+    return ab
+
+
 def rng(seed: int = 0) -> np.random.Generator:
     return np.random.default_rng(seed)
 

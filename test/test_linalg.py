@@ -13,6 +13,7 @@ from scipy.linalg import cho_solve_banded, cholesky_banded, solve
 from dea_twin.model import linalg
 from dea_twin.model.geometry import BANDWIDTH
 from dea_twin.model.jit import HAVE_NUMBA
+from helpers import dense_to_band
 
 U = BANDWIDTH
 needs_numba = pytest.mark.skipif(not HAVE_NUMBA, reason='numba not installed')
@@ -21,11 +22,7 @@ SIZES = [1, 5, 10, 11, 12, 25, 200]
 
 def _band(A: np.ndarray) -> np.ndarray:
     """LAPACK upper band storage (U + 1, n) of a symmetric band matrix (the oracle's own)."""
-    n = A.shape[0]
-    ab = np.zeros((U + 1, n))
-    for d in range(min(U, n - 1) + 1):
-        ab[U - d, d:] = np.diag(A, d)
-    return ab
+    return dense_to_band(A, U)
 
 
 def _spd(n: int, rng, decades: float = 4.0) -> np.ndarray:

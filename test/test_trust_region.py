@@ -16,17 +16,14 @@ from dea_twin.model.errors import CommandError, PullInError
 from dea_twin import load_scene
 from dea_twin.model.system import System
 from dea_twin.model.twin import Twin
+from helpers import dense_to_band
 
 U = 10
 needs_numba = pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba is not installed')
 
 
 def _band(H: np.ndarray) -> np.ndarray:
-    n = H.shape[0]
-    band = np.zeros((U + 1, n))
-    for d in range(min(U, n - 1) + 1):
-        band[U - d, d:] = np.diag(H, d)
-    return band
+    return dense_to_band(H, U)
 
 
 def _random_banded(n: int, rng, shift: float = 0.0) -> np.ndarray:

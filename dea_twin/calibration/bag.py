@@ -36,8 +36,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.text import printable
 from ..recording.errors import RecordingError
-from ..recording.reader import iter_messages, printable
+from ..recording.reader import iter_messages
 from .data import MAX_ROWS, FitData
 from .errors import DataError
 
@@ -173,12 +174,12 @@ def _steady(kind: str, cmds: list[Sample], outs: dict[str, list[Sample]], n: int
 def _in_time(kind: str, cmds: list[Sample], outs: dict[str, list[Sample]], n: int,
              time_step: float, lockstep: bool, source: str) -> FitData:
     """One row per recorded step (module docstring)."""
-    first = next(iter(outs))
-    steps = outs[first]
+    for name, samples in outs.items():
+        if np.any(np.diff([s.time_ns for s in samples]) <= 0):
+            raise DataError(f'{source}: a stamp of the {name} repeats (two twins, or a reset, in '
+                            'one recording?)')
+    steps = next(iter(outs.values()))
     stamps = np.array([s.time_ns for s in steps], dtype=np.int64)
-    if np.any(np.diff(stamps) <= 0):
-        raise DataError(f'{source}: a stamp of the {first} repeats (two twins, or a reset, in one '
-                        'recording?)')
     for samples in outs.values():               # the steps every output has
         stamps = np.intersect1d(stamps, [s.time_ns for s in samples])
     kept = set(stamps.tolist())

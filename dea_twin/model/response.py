@@ -236,7 +236,8 @@ def run(twin, t_rel: np.ndarray, u: np.ndarray, is_voltage: bool, rtol: float, o
         # mechanics' input: the steps start small again. Behind an electrode resistance
         # the charge is continuous (only Q' jumps), so the kept step size stands and the
         # error control cuts it where needed: a controller that changes its command every
-        # step (a 1 kHz loop) then costs ~2x a held command, not ~6x (docs/DYNAMICS.md)
+        # step pays for its steps, not for a restart each time (docs/BENCHMARKS.md, the
+        # 'changing' phase of the node's step path, with its error against rtol 1e-9)
         y0 = replace(y0, h=0.0)
     # An ideal source sets the DE voltage at once: its work is the jump of V at q0.
     a_old = dsys.activation(dsys.de_voltage(y0.q, y0.Q, old))
