@@ -136,6 +136,15 @@ KEYS: tuple[Key, ...] = (
     Key('silicone_locking', 30.0, GLOBAL, 'positive', '',
         "Gent locking parameter J_m of the silicone segments (membrane_model 'gent')",
         bounds=(1e-3, 1e9), note='above ~1e9 Gent is neo-Hookean to rounding'),
+    Key('electromechanics', 'stiffness_drop', GLOBAL, 'choice', '',
+        "how a voltage acts on the DE: 'stiffness_drop' (the paper's equivalent-stiffness "
+        "rule, MODEL.md 4) or 'maxwell' (the electrical enthalpy -1/2 C v^2, v = "
+        'full_activation_voltage sqrt(a); MODEL.md 11, docs/PHYSICS.md)', live=True,
+        choices=('stiffness_drop', 'maxwell')),
+    Key('breakdown_field', 0.0, GLOBAL, 'nonnegative', 'V/m',
+        "breakdown field E_b of the DE: a state with v / z >= E_b breaks the rule "
+        "'breakdown' (0 = not checked; MODEL.md 11)", live=True, bounds=(1.0, 1e12),
+        note='no film holds 1e12 V/m'),
     Key('bias_model', 'linear', GLOBAL, 'choice', '',
         "bias element: 'linear' spring (the paper) or 'bistable' (double well, stable "
         'lengths d_i0 -/+ bistable_gap, stiffness k_B in the wells, -k_B/2 between)',
@@ -350,6 +359,8 @@ class Scene:
     membrane_model: str
     de_locking: float
     silicone_locking: float
+    electromechanics: str
+    breakdown_field: float
     bias_model: str
     bistable_gap: np.ndarray
     max_stretch: float
