@@ -37,7 +37,7 @@ from dea_twin.yamlio import MAX_FILE_BYTES
 
 ROOT = Path(__file__).resolve().parents[1]
 H = 'dea_twin:\n  ros__parameters:\n'
-MAX_MESSAGE = 1200          # the longest message: an unknown key, with every known key listed
+MAX_MESSAGE = 1200          # the longest message: an unknown key, its name shown in full
 WALL_S = 5.0                # per refusal, also as a child process
 RSS_MB = 600                # peak RSS of a refusing child (the interpreter and numpy ~170 MB)
 
@@ -173,11 +173,12 @@ def test_mixed_int_float_lists_booleans_and_derived_keys_load(tmp_path):
 
 def test_every_key_states_bounds_that_the_validator_enforces():
     for key in KEYS:
-        if key.rule in ('choice', 'flag'):
+        if key.rule in ('choice', 'flag', 'faults'):
             continue
         lo, hi = key.bounds
-        assert 0 < lo < hi < math.inf or key.rule == 'finite', key
-        assert lo >= 1e-300 or key.rule == 'finite', key     # a floor above the denormals
+        zero_count = key.rule == 'count' and lo == 0          # amplifier_bits, noise_seed
+        assert 0 < lo < hi < math.inf or key.rule == 'finite' or zero_count, key
+        assert lo >= 1e-300 or key.rule == 'finite' or zero_count, key   # above the denormals
         inside = key.default if key.default is not None else lo
         s = load_scene(None, **{key.name: inside})
         assert np.all(np.asarray(getattr(s, key.name if key.name != 'taxels' else 'n')) == inside)

@@ -23,13 +23,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SceneError
-from .scene import shown as _shown
+from .text import shown as _shown
 
 KINDS = ('open', 'short', 'stuck', 'sensor_dropout')
 """The fault kinds of a scene's ``faults`` key."""
 EVENT_KINDS = KINDS + ('breakdown', 'pull_in')
 """The kinds of :class:`Event`: the faults, and what the physics itself does."""
 MAX_FAULTS = 10_000
+_KEY = "scene key 'faults'"   # how an error names what it is about
 _FORM = re.compile(r'^\s*([a-z_]+)\s*:\s*([0-9]+)\s*(?:@\s*(\S+)\s*)?$')
 
 
@@ -70,27 +71,27 @@ def parse_fault(value: object, n: int) -> Fault:
     elif isinstance(value, str):
         text = value
     else:
-        raise SceneError(f'faults: entry {_shown(value)} must be text such as "open:2" or '
+        raise SceneError(f'{_KEY}: entry {_shown(value)} must be text such as "open:2" or '
                          '"short:1@0.5"')
     m = _FORM.match(text)
     if m is None:
-        raise SceneError(f'faults: entry {_shown(text)} is not KIND:TAXEL or KIND:TAXEL@TIME '
+        raise SceneError(f'{_KEY}: entry {_shown(text)} is not KIND:TAXEL or KIND:TAXEL@TIME '
                          '(e.g. "open:2", "short:1@0.5")')
     kind, taxel, when = m.group(1), int(m.group(2)), m.group(3)
     if kind not in KINDS:
-        raise SceneError(f'faults: entry {_shown(text)}: unknown kind {kind!r} '
+        raise SceneError(f'{_KEY}: entry {_shown(text)}: unknown kind {kind!r} '
                          f'(known: {", ".join(KINDS)})')
     if not 1 <= taxel <= n:
-        raise SceneError(f'faults: entry {_shown(text)}: taxel {taxel} is not in 1..{n}')
+        raise SceneError(f'{_KEY}: entry {_shown(text)}: taxel {taxel} is not in 1..{n}')
     time = None
     if when is not None:
         try:
             time = float(when)
         except ValueError:
-            raise SceneError(f'faults: entry {_shown(text)}: time {_shown(when)} is not a '
+            raise SceneError(f'{_KEY}: entry {_shown(text)}: time {_shown(when)} is not a '
                              'number [s]') from None
         if not math.isfinite(time) or time < 0:
-            raise SceneError(f'faults: entry {_shown(text)}: time {_shown(when)} must be a '
+            raise SceneError(f'{_KEY}: entry {_shown(text)}: time {_shown(when)} must be a '
                              'finite number >= 0 [s]')
     return Fault(time, taxel, kind)
 
@@ -102,15 +103,15 @@ def parse_faults(values: object, n: int) -> tuple[Fault, ...]:
     if isinstance(values, (str, Fault)):
         values = [values]
     if not isinstance(values, (list, tuple)):
-        raise SceneError(f'faults {_shown(values)} must be a list such as ["open:2", '
+        raise SceneError(f'{_KEY}: value {_shown(values)} must be a list such as ["open:2", '
                          '"short:1@0.5"]')
     if len(values) > MAX_FAULTS:
-        raise SceneError(f'faults: {len(values)} entries, at most {MAX_FAULTS}')
+        raise SceneError(f'{_KEY}: {len(values)} entries, at most {MAX_FAULTS}')
     out = [parse_fault(v, n) for v in values]
     seen: dict[tuple[str, int], Fault] = {}
     for f in out:
         if (f.kind, f.taxel) in seen:
-            raise SceneError(f'faults: {f.kind} of taxel {f.taxel} is named twice '
+            raise SceneError(f'{_KEY}: {f.kind} of taxel {f.taxel} is named twice '
                              f'({seen[f.kind, f.taxel]} and {f})')
         seen[f.kind, f.taxel] = f
     return tuple(sorted(out, key=lambda f: (-1.0 if f.time is None else f.time, f.taxel, f.kind)))

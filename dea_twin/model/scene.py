@@ -36,6 +36,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import SceneError
+from .faults import KINDS, Fault, parse_faults
 # shown, shown_text and MAX_SHOWN are also read from here by modules written before
 # dea_twin.model.text was their home (a re-export, not a second definition).
 from .text import MAX_SHOWN, kind_of, shown, shown_text  # noqa: F401
@@ -53,7 +54,8 @@ class Key:
     name: str
     default: Any
     shape: str
-    rule: str          # 'count', 'positive', 'nonnegative', 'finite', 'fraction', 'choice', 'flag'
+    rule: str          # 'count', 'positive', 'nonnegative', 'finite', 'fraction', 'choice', 'flag',
+                       # 'faults' (a list of fault texts, dea_twin/model/faults.py)
     unit: str
     description: str
     live: bool = False  # may change while the node runs (re-solves, no re-meshing)
@@ -186,6 +188,42 @@ KEYS: tuple[Key, ...] = (
     Key('spacer_inertia', None, TAXEL, 'positive', 'kg m^2',
         'rotational inertia J_i of each spacer (left out: m_RF r^2 / 3 + m_DE r^2)', live=True,
         bounds=(1e-30, 1e3)),
+    # The hardware around the array (MODEL.md section 12): every term defaults to off.
+    Key('amplifier_delay', 0.0, GLOBAL, 'nonnegative', 's',
+        'pure delay of the amplifier: a command reaches it this much later (0 = none)',
+        live=True, bounds=(1e-9, 1e3)),
+    Key('amplifier_slew_rate', 0.0, GLOBAL, 'nonnegative', 'V/s',
+        'largest |du_amp/dt| of the amplifier output (0 = unlimited)', live=True,
+        bounds=(1e-3, 1e15)),
+    Key('amplifier_bits', 0, GLOBAL, 'count', '',
+        'the amplifier output is quantised to max_voltage / 2^bits steps (0 = exact)',
+        live=True, bounds=(0, 32), note='no high-voltage amplifier resolves more than 32 bits'),
+    Key('amplifier_current_limit', 0.0, GLOBAL, 'nonnegative', 'A',
+        'largest electrode current |(u_amp - v) / R| (0 = unlimited; needs '
+        'electrode_resistance > 0)', live=True, bounds=(1e-15, 1e3)),
+    Key('capacitance_noise', 0.0, GLOBAL, 'nonnegative', 'F',
+        'standard deviation of the white noise on each measured capacitance sample',
+        live=True, bounds=(1e-21, 1.0)),
+    Key('capacitance_bias', 0.0, GLOBAL, 'finite', 'F', 'constant offset of the measured '
+        'capacitance', live=True, bounds=(-1.0, 1.0)),
+    Key('capacitance_drift', 0.0, GLOBAL, 'nonnegative', 'F',
+        'standard deviation of the Gauss-Markov drift of the measured capacitance (0 = none)',
+        live=True, bounds=(1e-21, 1.0)),
+    Key('capacitance_drift_time', 1.0, GLOBAL, 'positive', 's',
+        'time constant of the capacitance drift', live=True, bounds=TIME),
+    Key('stroke_noise', 0.0, GLOBAL, 'nonnegative', 'm',
+        'standard deviation of the white noise on each measured stroke sample', live=True,
+        bounds=(1e-15, 10.0)),
+    Key('sensor_rate', 0.0, GLOBAL, 'nonnegative', 'Hz',
+        "rate of the node's measured topics (0 = with every state)", live=True,
+        bounds=(0.01, 1e6)),
+    Key('noise_seed', 0, GLOBAL, 'count', '',
+        'seed of the one random stream of the sensors: the same seed and inputs give the '
+        'same numbers', live=True, bounds=(0, 2**53 - 1), note='integers a float holds exactly'),
+    Key('faults', (), GLOBAL, 'faults', '',
+        'faults of the hardware, a list of "KIND:TAXEL" (from the start) or '
+        '"KIND:TAXEL@TIME" (from simulated time TIME [s]); KIND one of open, short, stuck, '
+        'sensor_dropout; e.g. ["open:2", "short:1@0.5"] (MODEL.md 12)', live=True),
     # Runtime options (not physics).
     Key('fidelity', 'full', GLOBAL, 'choice', '',
         "model fidelity of a solve: 'full', 'linear' (one tangent step, not verified), "
@@ -228,7 +266,7 @@ KEYS: tuple[Key, ...] = (
 )
 KEY_BY_NAME: Mapping[str, Key] = MappingProxyType({k.name: k for k in KEYS})
 # Key rules whose values are not on a line: never interpolated between two scenes.
-DISCRETE_RULES = frozenset({'count', 'flag', 'choice'})
+DISCRETE_RULES = frozenset({'count', 'flag', 'choice', 'faults'})
 
 
 def _g(x: float) -> str:
@@ -242,6 +280,8 @@ def rule_text(key: Key) -> str:
         return 'true or false'
     if key.rule == 'choice':
         return 'one of ' + ', '.join(repr(c) for c in key.choices)
+    if key.rule == 'faults':
+        return 'a list of "KIND:TAXEL" or "KIND:TAXEL@TIME" texts, KIND one of ' + ', '.join(KINDS)
     lo, hi = key.bounds
     if key.rule == 'count':
         text = f'a whole number in [{lo}, {hi}]'
@@ -297,6 +337,8 @@ def _broadcast(key: Key, value: Any, n: int) -> np.ndarray | float:
     """Check one value against its key and broadcast it to its shape for N = n."""
     if value is None and key.default is None:     # left out: derived from other keys
         return None
+    if key.rule == 'faults':
+        return parse_faults(value.tolist() if isinstance(value, np.ndarray) else value, n)
     if key.shape == GLOBAL:
         if isinstance(value, (list, tuple, np.ndarray)):
             one = {'choice': 'word', 'flag': 'true or false'}.get(key.rule, 'number')
@@ -324,7 +366,7 @@ def check_key_name(name: Any) -> Key:
         close = difflib.get_close_matches(name[:MAX_SHOWN], KEY_BY_NAME, n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ''
         raise SceneError(f'unknown scene key {shown(name)}{hint} '
-                         f"(known keys: {', '.join(KEY_BY_NAME)})")
+                         f'(the {len(KEYS)} scene keys are listed in docs/SCENES.md)')
     return KEY_BY_NAME[name]
 
 
@@ -375,6 +417,18 @@ class Scene:
     silicone_relaxation_time: np.ndarray
     electrode_resistance: np.ndarray
     spacer_inertia: np.ndarray | None
+    amplifier_delay: float
+    amplifier_slew_rate: float
+    amplifier_bits: int
+    amplifier_current_limit: float
+    capacitance_noise: float
+    capacitance_bias: float
+    capacitance_drift: float
+    capacitance_drift_time: float
+    stroke_noise: float
+    sensor_rate: float
+    noise_seed: int
+    faults: tuple[Fault, ...]
     fidelity: str
     solver_tolerance: float
     max_iterations: int
