@@ -98,21 +98,27 @@ def name_fold(old: State, failed: State, path: Path, a_old: np.ndarray, a: np.nd
     The path is linear in activation (as the re-walk of a snap-through); each step
     of the bisection is a warm solve from the last verified state of the path, until
     the fold is bracketed to FOLD_VOLTS (a voltage command; v_full the scene's
-    full-activation voltage [V]) or 2^-FOLD_BISECTIONS of the change. The fold named
-    is the last verified command of the path.
+    full-activation voltage [V]; under ``electromechanics: maxwell`` an activation
+    command too, as v = V_full sqrt(a)) or 2^-FOLD_BISECTIONS of the change. The fold
+    named is the last verified command of the path; under ``maxwell`` it is the
+    pull-in of MODEL.md 11, named so (and a bisection step that met negative curvature
+    on its way to a verified minimum is walked again in short steps, :func:`_walked`).
     """
     lo, hi, q = 0.0, 1.0, old.q
     last = old
     i = int(np.argmax(np.abs(a - a_old)))           # the taxel whose command moves most
+    maxwell = old.geometry.scene.electromechanics == 'maxwell'
     for _ in range(FOLD_BISECTIONS):
         mid = 0.5 * (lo + hi)
         st = path(mid, q) if mid < 1 else failed
+        if maxwell and mid < 1 and st.ok and st.result.indefinite_steps:
+            st = _walked(path, lo, mid, q)
         if st.ok and not st.result.indefinite_steps:
             lo, q, last = mid, st.q, st
         else:
             hi = mid
         a_lo, a_hi = (a_old[i] + t * (a[i] - a_old[i]) for t in (lo, hi))
-        if v is not None and v_full * abs(np.sqrt(a_hi) - np.sqrt(a_lo)) < FOLD_VOLTS:
+        if (v is not None or maxwell) and v_full * abs(np.sqrt(a_hi) - np.sqrt(a_lo)) < FOLD_VOLTS:
             break
     # A fold: the branch's lowest stiffness falls towards zero as it is approached
     # (as the square root of the distance to it). An iteration budget too small
@@ -122,12 +128,33 @@ def name_fold(old: State, failed: State, path: Path, a_old: np.ndarray, a: np.nd
             < FOLD_SOFTENING * old.result.smallest_eigenvalue()):
         return failed
     a_at = a_old[i] + lo * (a[i] - a_old[i])
-    where = (f'taxel {i + 1} at {v_full * np.sqrt(a_at):.6g} V' if v is not None
-             else f'taxel {i + 1} at activation {a_at:.6g}')
-    msg = (f'stability lost at the fold, {where} (the branch followed ends; no '
-           f'equilibrium near the last state: {failed.message})')
+    if maxwell:
+        # MODEL.md 11: pull-in is this fold, where the voltage branch ends.
+        act = '' if v is not None else f' (activation {a_at:.6g})'
+        msg = (f'pull-in: stability lost at the fold of the voltage branch, taxel {i + 1} '
+               f'at {v_full * np.sqrt(a_at):.6g} V{act} (electromechanics maxwell: no '
+               f'equilibrium past it near the last state: {failed.message})')
+    else:
+        where = (f'taxel {i + 1} at {v_full * np.sqrt(a_at):.6g} V' if v is not None
+                 else f'taxel {i + 1} at activation {a_at:.6g}')
+        msg = (f'stability lost at the fold, {where} (the branch followed ends; no '
+               f'equilibrium near the last state: {failed.message})')
     r = dataclasses.replace(failed.result, status=Status.FOLD, message=msg)
     return replace(failed, result=r)
+
+
+def _walked(path: Path, lo: float, hi: float, q: np.ndarray) -> State:
+    """The command path from lo to hi walked in SNAP_SUBSTEPS warm steps from q: the last
+    state, or the first one that failed or met negative curvature. Under ``maxwell`` a
+    long bisection step towards the fold may cross negative curvature on its way to a
+    verified minimum of the same branch; walked in short steps it is taken as reached
+    only when none of them does."""
+    for k in range(1, SNAP_SUBSTEPS + 1):
+        st = path(lo + (hi - lo) * k / SNAP_SUBSTEPS, q)
+        if not st.ok or st.result.indefinite_steps:
+            return st
+        q = st.q
+    return st
 
 
 def adopt_state(old: State, new: State, cause: Callable[[], str], path: Path | None,

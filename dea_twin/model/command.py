@@ -12,7 +12,10 @@ update, its time response, a study, a fit, the ROS node) builds it here, so a fa
 is refused with one message wherever it comes from. ``static=True`` also refuses a
 command whose static equilibrium would pull a DE in (s a_i >= 1: PullInError); the
 time response has its own rule for that (an ideal source only, with the DE's
-relaxation: dea_twin/model/response.py).
+relaxation: dea_twin/model/response.py). Under ``electromechanics: maxwell`` (MODEL.md
+11) there is no s a_i >= 1 rule: the DE carries the voltage ``u`` (an activation as
+V_full sqrt(a)), and pull-in is the fold where the static branch ends, named by the
+solve (dea_twin/model/branch.py).
 """
 
 from __future__ import annotations
@@ -104,7 +107,8 @@ class Command:
         """The command of exactly one of ``activation`` (N values in [0, 1]) or
         ``voltage`` (N values in [0, max_voltage] V) on ``scene``; CommandError naming
         the fault. static: also PullInError for a command whose equilibrium pulls a DE
-        in (s a_i >= 1), named by taxel and the pull-in voltage."""
+        in (s a_i >= 1), named by taxel and the pull-in voltage (not under
+        ``electromechanics: maxwell``, where the solve finds the fold)."""
         if (activation is None) == (voltage is None):
             raise CommandError('give exactly one of activation= or voltage=')
         full = scene.full_activation_voltage
@@ -122,7 +126,8 @@ class Command:
                 raise CommandError(f'activation command: taxel {i + 1} value {float(a[i])!r} '
                                    'is outside [0, 1]')
             cmd = cls('activation', a, a, hi, full)
-        if static and scene.activation_drop * cmd.peak >= 1.0:
+        if (static and scene.activation_drop * cmd.peak >= 1.0
+                and scene.electromechanics != 'maxwell'):      # maxwell: the fold decides
             effective_de_stiffness(cmd.activation, scene, voltage=cmd.voltage)   # PullInError
         return cmd
 

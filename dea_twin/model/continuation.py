@@ -15,9 +15,17 @@ corrector on the bordered system
 
 which stays regular through a fold, where H_z alone is singular (natural-parameter
 continuation stops there). The lowest eigenvalue of H_z tells stable (> 0) from
-unstable parts. A fold is where t_mu changes sign; a bifurcation is an eigenvalue
-crossing zero without it. g_mu = d(grad V)/d(mu) is a central difference (any
+unstable parts. A fold is where t_mu changes sign (under ``electromechanics: maxwell``
+located to rounding by bisection of the arclength step that crossed it); a bifurcation is an eigenvalue crossing zero
+without it. g_mu = d(grad V)/d(mu) is a central difference (any
 scene key can be the parameter); everything else is analytic.
+
+Pull-in: under ``electromechanics: stiffness_drop`` (MODEL.md 4) the trace of a command
+stops where s a reaches 1 (the DE would lose all stiffness), an event 'pull-in' at the
+value extrapolated from the last points. Under ``maxwell`` (MODEL.md 11) there is no
+such edge: pull-in is a true fold of the voltage branch, where stability is lost, and
+that fold is reported as the event 'pull-in' with its voltage and taxel (the branch
+goes on, unstable, past it).
 
 Dense linear algebra: tracing is an analysis tool for moderate N (n <= ~2000).
 """
@@ -31,7 +39,7 @@ from typing import Callable
 
 import numpy as np
 
-from .activation import effective_de_stiffness
+from .activation import coupling
 from .energy import Energy
 from .linalg import band_to_dense
 from .errors import EquilibriumError, PullInError, SceneError
@@ -70,12 +78,16 @@ class Branch:
 
 @dataclass(frozen=True)
 class Parameter:
-    """How a parameter value lambda becomes an Energy: a scene key or a taxel command."""
+    """How a parameter value lambda becomes an Energy: a scene key or a taxel command.
+    taxel: the commanded taxel (0-based) of a 'voltage:i' or 'activation:i', else None;
+    voltage_at: its DE voltage [V] at lambda (the pull-in event's voltage)."""
 
     name: str
     energy_at: Callable[[float], Energy]
     start_scene: Callable[[float], Scene]
     activation_at: Callable[[float], np.ndarray]
+    taxel: int | None = None
+    voltage_at: Callable[[float], float] | None = None
 
 
 def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None) -> Parameter:
@@ -101,10 +113,20 @@ def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None
             a[taxel] = (lam / scene.full_activation_voltage) ** 2 if name == 'voltage' else lam
             return a
 
-        def energy_at(lam: float) -> Energy:
-            return Energy(geometry, effective_de_stiffness(activation_at(lam), scene))
+        def voltage_at(lam: float) -> float:
+            return (float(lam) if name == 'voltage'
+                    else scene.full_activation_voltage * math.sqrt(max(lam, 0.0)))
 
-        return Parameter(spec, energy_at, lambda lam: scene, activation_at)
+        def energy_at(lam: float) -> Energy:
+            a = activation_at(lam)
+            v = None
+            if name == 'voltage' and scene.electromechanics == 'maxwell':
+                v = scene.full_activation_voltage * np.sqrt(base)
+                v[taxel] = lam
+            k_de, v_de = coupling(a, scene, v)
+            return Energy(geometry, k_de, voltage=v_de)
+
+        return Parameter(spec, energy_at, lambda lam: scene, activation_at, taxel, voltage_at)
     if name not in KEY_BY_NAME or KEY_BY_NAME[name].rule in ('choice', 'count'):
         raise SceneError(f"parameter '{spec}': not 'voltage:i', 'activation:i' or a numeric "
                          f'scene key')
@@ -121,7 +143,8 @@ def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None
 
     def scene_energy(lam: float) -> Energy:
         s = scene_at(lam)
-        return Energy(Geometry(s), effective_de_stiffness(base, s))
+        k_de, v_de = coupling(base, s)
+        return Energy(Geometry(s), k_de, voltage=v_de)
 
     return Parameter(spec, scene_energy, scene_at, lambda lam: base)
 
@@ -223,9 +246,15 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
             t_new = -t_new
         z, mu = y[:-1] / w, float(y[-1])
         if t_new[-1] * t[-1] < 0:
-            frac = t[-1] / (t[-1] - t_new[-1])
-            lam_f = start + span * (float(y_prev[-1]) + frac * (mu - float(y_prev[-1])))
-            events.append(Event(FOLD, lam_f, len(points), 'limit point: the branch turns back'))
+            # Under maxwell located to rounding (the pull-in voltage); else, as before
+            # the Maxwell coupling, where t_mu, linear between the points, is 0.
+            mu_f = (_fold(y_prev, t, ds, w, grad, hess, grad_mu)
+                    if scene.electromechanics == 'maxwell' else None)
+            if mu_f is None:
+                frac = t[-1] / (t[-1] - t_new[-1])
+                mu_f = float(y_prev[-1]) + frac * (mu - float(y_prev[-1]))
+            events.append(_fold_event(par, scene, start + span * mu_f, len(points),
+                                      points[-1][2], H_new))
         t = t_new
         points.append((mu, z.copy(), H_new))
         # Arclength control: lengthen while the corrector converges fast.
@@ -236,6 +265,38 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
         if mu >= 1.0 or mu < -1.0:
             break
     return _branch(par, scene, sc, start, span, points, events)
+
+
+def _fold(y_prev, t, ds, w, grad, hess, grad_mu, bisections: int = 48) -> float | None:
+    """mu at the fold crossed by the arclength step ds from y_prev along t: bisection of
+    the step on the sign of the corrected tangent's mu part (the fold is where it is 0),
+    to rounding; None when a corrector fails on the way."""
+    lo, hi = 0.0, ds
+    mu_lo = float(y_prev[-1])
+    for _ in range(bisections):
+        mid = 0.5 * (lo + hi)
+        y, _, t_mid, _ = _corrector(y_prev + mid * t, t, w, grad, hess, grad_mu)
+        if y is None:
+            return None
+        if t_mid[-1] * t[-1] > 0:
+            lo, mu_lo = mid, float(y[-1])
+        else:
+            hi = mid
+        if hi - lo <= 1e-13 * ds:
+            break
+    return mu_lo
+
+
+def _fold_event(par: Parameter, scene: Scene, lam_f: float, index: int, H_before: np.ndarray,
+                H_after: np.ndarray) -> Event:
+    """The event of a fold at lam_f: 'pull-in' where a Maxwell voltage branch loses its
+    stability there (MODEL.md 11), with the voltage and taxel; else 'fold'."""
+    if (par.taxel is not None and scene.electromechanics == 'maxwell'
+            and np.linalg.eigvalsh(H_before)[0] > 0 >= np.linalg.eigvalsh(H_after)[0]):
+        return Event(PULL_IN, lam_f, index,
+                     f'the voltage branch folds (Maxwell pull-in): taxel {par.taxel + 1} at '
+                     f'{par.voltage_at(lam_f):.6g} V, stability lost')
+    return Event(FOLD, lam_f, index, 'limit point: the branch turns back')
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -285,7 +346,7 @@ def _branch(par, scene, sc, start, span, points, events) -> Branch:
     for e in events:
         if e.kind == 'domain edge':
             events[events.index(e)] = Event(e.kind, float(lam[-1]), e.index, e.note)
-        if e.kind == PULL_IN:
+        if e.kind == PULL_IN and math.isnan(e.lam):
             # The DE stiffness, and with it the lowest eigenvalue, goes to zero at
             # pull-in: extrapolate the last two points linearly to eig = 0.
             lam_p = lam[-1]
@@ -293,7 +354,8 @@ def _branch(par, scene, sc, start, span, points, events) -> Branch:
                 lam_p = lam[-1] - eig[-1] * (lam[-1] - lam[-2]) / (eig[-1] - eig[-2])
             events[events.index(e)] = Event(PULL_IN, float(lam_p), e.index, e.note)
     for k in range(1, len(points)):
-        if stable[k] != stable[k - 1] and not any(e.kind == FOLD and e.index == k for e in events):
+        if stable[k] != stable[k - 1] and not any(e.kind in (FOLD, PULL_IN) and e.index == k
+                                                  for e in events):
             frac = eig[k - 1] / (eig[k - 1] - eig[k])
             events.append(Event(BIFURCATION, float(lam[k - 1] + frac * (lam[k] - lam[k - 1])), k,
                                 'an eigenvalue crosses zero: stability changes'))

@@ -18,6 +18,16 @@ assembled only when some k_F > 0, and the gravity terms (V_RF and the mass terms
 of V_DE, V_S) only when g > 0; gravity is linear in q, so it is one constant
 gradient and adds nothing to the Hessian.
 
+Under ``electromechanics: maxwell`` (MODEL.md 11) an Energy carries the DE voltages
+v (N,) [V] and is the electrical enthalpy Pi(q) = V(q) - sum_i 1/2 C_i v_i^2, C_i the
+capacitance of taxel i over its two DE lengths (dea_twin/model/laws.py,
+:func:`~dea_twin.model.laws.capacitance_terms`): the per-element part goes into each DE
+column's phi', phi'' (so :func:`pair_kernel` and the spacer's curvature term carry it),
+and the cross term between DE_i1 and DE_i2, -1/2 v^2 d2C (g1 g2^T + g2 g1^T) with
+g_a = J_a^T e_a, is added to taxel i's local block. Such an energy is evaluated on the
+numpy path only (``paper_laws`` False): the compiled kernels know no voltage. With
+every v_i = 0 the voltage is None and the energy is the old model exactly.
+
 The Hessian is returned in LAPACK upper band storage, shape (BANDWIDTH + 1, n) = (11, n),
 never dense (the layout: dea_twin/model/linalg.py).
 """
@@ -32,7 +42,8 @@ import numpy as np
 from . import kernels as _kernels
 from .geometry import (AX, AY, BANDWIDTH, BX, BY, EX, EY, FX, FY, GX, GY, N_LOCAL, TH,
                        Geometry)
-from .laws import gent_law, linear_law, neo_hookean_law, tension_only_law
+from .laws import capacitance_terms, gent_law, linear_law, neo_hookean_law, tension_only_law
+from .sensing import EPS0
 
 N_SPRINGS = 5  # S_i1, DE_i1, DE_i2, S_i2, B_i
 
@@ -171,12 +182,20 @@ class Energy:
     ((N, 2), or (N,): one value for both segments of a taxel); bias_free_length and
     gravity_scale must be left at their defaults. The warm update's path: the packed
     arrays of ``like`` (kernels.Packed: all but the stiffness table) are shared too.
+    voltage: (N,) the DE voltages v_i [V] of the Maxwell coupling (MODEL.md 11; the energy
+    is then the enthalpy V - sum_i 1/2 C_i v_i^2), or None (no electrical term: the
+    paper's model). Finite, else ValueError; taken with ``like`` too.
     """
 
     def __init__(self, geometry: Geometry, k_de: np.ndarray | None,
                  bias_free_length: np.ndarray | None = None, gravity_scale: float = 1.0, *,
                  stiffness: np.ndarray | None = None, rest_length: np.ndarray | None = None,
-                 like: 'Energy | None' = None):
+                 like: 'Energy | None' = None, voltage: np.ndarray | None = None):
+        if voltage is not None:
+            voltage = np.array(voltage, dtype=float)
+            if voltage.shape != (geometry.scene.n,) or not np.all(np.isfinite(voltage)):
+                raise ValueError(f'Energy voltage must be {geometry.scene.n} finite numbers '
+                                 f'[V], got shape {voltage.shape}')
         if like is not None:
             if (like.geometry is not geometry or bias_free_length is not None
                     or gravity_scale != 1.0 or rest_length is not None):
@@ -187,6 +206,7 @@ class Energy:
                 k_de = np.asarray(k_de, dtype=float)
                 stiffness[:, 1:3] = k_de[:, None] if k_de.ndim == 1 else k_de
             self.k = stiffness
+            self.voltage = voltage
             return
         s = geometry.scene
         t = SceneTerms.of(geometry)
@@ -212,6 +232,7 @@ class Energy:
         self.locking = np.array([s.silicone_locking, s.de_locking, s.de_locking,
                                  s.silicone_locking])
         self.gap = s.bistable_gap
+        self.voltage = voltage                  # (N,) [V] of the Maxwell coupling, or None
         self.k_frame = t.k_frame               # the frame springs of the junctions
         self.frame_anchor = t.frame_anchor
         self.gravity_gradient = t.gravity_gradient
@@ -236,8 +257,9 @@ class Energy:
 
     @property
     def paper_laws(self) -> bool:
-        """True for the paper's laws: linear membranes and linear bias springs."""
-        return self.membrane_model == 'linear' and not self.bistable
+        """True for the paper's laws: linear membranes and linear bias springs, and no
+        voltage of the Maxwell coupling (the compiled kernels cover exactly these)."""
+        return self.membrane_model == 'linear' and not self.bistable and self.voltage is None
 
     def _laws(self, l: np.ndarray):
         """(N, 5) energy phi and its l-derivatives of every two-point element: the
@@ -258,6 +280,14 @@ class Energy:
         for out, a in zip((phi, dphi, ddphi), bias):
             out[:, 4] = a
         return phi, dphi, ddphi
+
+    def _capacitance(self, l: np.ndarray):
+        """(C, dC/dl_a, d2C of every taxel (laws.CapacitanceTerms), 1/2 v^2 (N,) [V^2]) at
+        the element lengths l (N, 5) [m]: the Maxwell coupling's terms."""
+        s = self.geometry.scene
+        cap = capacitance_terms(l[:, 1], l[:, 2], s.spacer_radius, s.de_length,
+                                s.de_thickness, EPS0 * s.relative_permittivity)
+        return cap, 0.5 * self.voltage**2
 
     def _separations(self, X: np.ndarray):
         """(N, 5, 2) spring separations u, and (N, 2) c(theta) = (cos, sin)."""
@@ -283,6 +313,12 @@ class Energy:
         l = np.hypot(u[..., 0], u[..., 1])
         phi, dphi, ddphi = self._laws(l)
         V = float(np.sum(phi))
+        if self.voltage is not None:
+            # The enthalpy's -1/2 C v^2: its l-derivatives join the DE columns.
+            cap, w = self._capacitance(l)
+            V -= float(np.sum(w * cap.C))
+            dphi[:, 1:3] -= (w * cap.dC)[:, None]
+            ddphi[:, 1:3] -= (w * cap.ddC)[:, None]
         if self.k_frame is not None:
             dF = X[:, [FX, FY]] - self.frame_anchor
             V += 0.5 * float(np.sum(self.k_frame * np.sum(dF**2, axis=1)))
@@ -314,6 +350,12 @@ class Energy:
         if self.k_frame is not None:
             H_loc[:, FX, FX] += self.k_frame
             H_loc[:, FY, FY] += self.k_frame
+        if self.voltage is not None:
+            # The cross term of C(l1 + l2): -1/2 v^2 d2C (g1 g2^T + g2 g1^T), g_a = J_a^T e_a.
+            e = u[:, 1:3] / l[:, 1:3, None]                          # (N, 2, 2)
+            g12 = np.einsum('ntai,nta->nti', J[:, 1:3], e)         # (N, 2, 11)
+            outer = g12[:, 0, :, None] * g12[:, 1, None, :]
+            H_loc -= (w * cap.ddC)[:, None, None] * (outer + np.swapaxes(outer, 1, 2))
         band = np.bincount(self.layout.hess_index, weights=H_loc[self.layout.hess_mask],
                            minlength=(BANDWIDTH + 1) * self.n).reshape(BANDWIDTH + 1, self.n)
         return V, g, band

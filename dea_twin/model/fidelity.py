@@ -143,7 +143,10 @@ def solve_command(system, activation: np.ndarray, voltage: np.ndarray | None, q0
     t = system.template
     m = _model(t.geometry, t)
     c = m.command_constants               # built once the kernel is known to cover t
-    if kernels.backend() != 'numba' or c is None and not kernels.supports(t):
+    # (never under electromechanics 'maxwell': the compiled command solve softens the
+    # DEs by s a, it knows no voltage; system.energy is the enthalpy, on numpy's path)
+    if kernels.backend() != 'numba' or c is None and not (
+            kernels.supports(t) and system.scene.electromechanics != 'maxwell'):
         return solve_full(system.energy(activation, voltage), q0, tol=tol, max_iter=max_iter,
                           max_step=max_step)
     scene = system.scene

@@ -15,6 +15,7 @@ from functools import cached_property
 
 import numpy as np
 
+from .activation import de_voltage
 from .geometry import BLOCK, Q_GY, Geometry, Points
 from .sensing import capacitance
 from .trust_region import SolveResult
@@ -89,8 +90,15 @@ class State:
 
     @cached_property
     def validity(self) -> Validity:
-        """The physical-validity rules of dea_twin/model/validity.py at this state."""
-        return check_validity(self.geometry.scene, self.points, self.geometry.bias_anchor)
+        """The physical-validity rules of dea_twin/model/validity.py at this state (the
+        breakdown rule at the DE voltages: Q_i / C_i of a state in time, else the
+        command's, :func:`~dea_twin.model.activation.de_voltage`)."""
+        scene = self.geometry.scene
+        v = None
+        if scene.breakdown_field > 0:
+            v = (self.charge / self.capacitance if self.charge is not None
+                 else de_voltage(self.activation, scene, self.voltage))
+        return check_validity(scene, self.points, self.geometry.bias_anchor, v)
 
     @property
     def physical(self) -> bool:

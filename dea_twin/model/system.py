@@ -14,7 +14,7 @@ from functools import cached_property
 import numpy as np
 
 from . import kernels
-from .activation import effective_de_stiffness
+from .activation import coupling, effective_de_stiffness
 from .energy import Energy
 from .geometry import Geometry
 from .scene import Scene
@@ -45,7 +45,13 @@ class System:
         voltage: (N,) [V] when the command was a voltage (named in a pull-in error).
         bias_free_length: (N,) d_i0 [m] instead of the scene's (the cold start's path).
         gravity_scale: the fraction of the scene's g to apply (the cold start's path).
+        Under ``electromechanics: maxwell`` (MODEL.md 11) the energy is the enthalpy
+        Pi = V - sum_i 1/2 C_i v_i^2 at the DE voltages v (the voltage, or
+        V_full sqrt(a)), with unscaled DE stiffnesses and no s a >= 1 rule
+        (:func:`~dea_twin.model.activation.coupling`).
         """
+        if self.scene.electromechanics == 'maxwell':
+            return self._maxwell_energy(activation, voltage, bias_free_length, gravity_scale)
         if bias_free_length is not None or gravity_scale != 1.0:
             return Energy(self.geometry, effective_de_stiffness(activation, self.scene, voltage),
                           bias_free_length=bias_free_length, gravity_scale=gravity_scale)
@@ -59,6 +65,18 @@ class System:
         if not kernels.soften(k, s.de_stiffness, s.activation_drop, a) < 1.0:
             effective_de_stiffness(activation, s, voltage)      # raises PullInError, named
         return Energy(self.geometry, None, stiffness=k, like=t)
+
+    def _maxwell_energy(self, activation, voltage, bias_free_length, gravity_scale) -> Energy:
+        s = self.scene
+        a = np.asarray(activation, dtype=float)
+        if a.shape != (s.n,):
+            raise ValueError(f'activation has shape {a.shape}, expected ({s.n},)')
+        k_de, v = coupling(a, s, voltage)
+        if bias_free_length is not None or gravity_scale != 1.0:
+            return Energy(self.geometry, k_de, bias_free_length=bias_free_length,
+                          gravity_scale=gravity_scale, voltage=v)
+        t = self.template                   # unscaled stiffnesses: its table as it is
+        return Energy(self.geometry, None, stiffness=t.k.copy(), like=t, voltage=v)
 
     @cached_property
     def template(self) -> Energy:

@@ -18,7 +18,11 @@ state is also checked against the rules below (``State.physical``,
   rigid spacers C_i D_i included) crosses itself: two segments that are not
   neighbours along it intersect (so taxels' membranes crossing each other count);
 * **torn**: a membrane segment (DE or silicone) stretched beyond ``max_stretch``
-  (l / l_0).
+  (l / l_0);
+* **breakdown** (scene key ``breakdown_field`` E_b > 0, MODEL.md 11): the field in a
+  taxel's DE, E_i = v_i / z_i with z_i = z_0 A_0 / A (:func:`dea_twin.model.laws.field`),
+  at or past E_b, under either coupling (v_i the DE's voltage: the commanded one, or
+  V_full sqrt(a_i) of an activation, or Q_i / C_i of a state in time).
 
 Cost: O(N) vectorised checks, and the crossing test is O(N) too when the polyline's
 x is increasing (a graph over x cannot cross itself, the usual case); otherwise the
@@ -32,6 +36,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .geometry import Points
+from .laws import field
 from .scene import Scene
 
 # Violations named per state, at most: a folded 10 000-taxel array is one line each
@@ -112,10 +117,12 @@ def segment_lengths(points: Points) -> np.ndarray:
                             ((p.A, p.B), (p.B, p.C), (p.D, p.E), (p.E, p.F))])
 
 
-def check(scene: Scene, points: Points, bias_anchor: np.ndarray) -> Validity:
+def check(scene: Scene, points: Points, bias_anchor: np.ndarray,
+          voltage: np.ndarray | None = None) -> Validity:
     """The rules of the module docstring for one state.
 
-    points: the state's named points; bias_anchor: (N, 2) H_i [m].
+    points: the state's named points; bias_anchor: (N, 2) H_i [m]; voltage: (N,) the DE
+    voltages v_i [V] (None: no voltage, nothing to break down).
     """
     q_theta = wrap_angle(points.theta)
     out: list[str] = []
@@ -143,13 +150,21 @@ def check(scene: Scene, points: Points, bias_anchor: np.ndarray) -> Validity:
                      f'(more than a quarter turn)')
     l0 = np.column_stack([scene.silicone_length, scene.de_length, scene.de_length,
                           scene.silicone_length])
-    stretch = segment_lengths(points) / l0
+    lengths = segment_lengths(points)
+    stretch = lengths / l0
     torn = np.flatnonzero(np.any(stretch > scene.max_stretch, axis=1))
     names = [_SEGMENT_NAMES[j] for j in (0, 1, 3, 4)]
     report('torn', torn,
            lambda i: (lambda j: f'taxel {i + 1}: {names[j]} stretched {stretch[i, j]:.3g}x '
                                 f'(max_stretch {scene.max_stretch:g})')(
                int(np.argmax(stretch[i]))))
+    E_b = scene.breakdown_field
+    if E_b > 0 and voltage is not None:
+        E = np.abs(field(voltage, lengths[:, 1], lengths[:, 2], scene.spacer_radius,
+                         scene.de_length, scene.de_thickness))
+        report('breakdown', np.flatnonzero(~(E < E_b)),        # NaN breaks it too
+               lambda i: f'taxel {i + 1}: breakdown, DE field {E[i]:.4g} V/m at '
+                         f'{float(voltage[i]):.6g} V >= breakdown_field {E_b:g} V/m')
     for j, k in crossings(points):
         out.append(f'membrane crossing: {_segment_name(j)} crosses {_segment_name(k)}')
     return Validity(not out, tuple(out))

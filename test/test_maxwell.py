@@ -1,0 +1,382 @@
+"""The Maxwell coupling and breakdown in the statics (MODEL.md 11): electromechanics 'maxwell'.
+
+Oracles: central differences of the enthalpy's own value (gradient) and gradient
+(Hessian), on non-default voltages and laws; the old model itself at v = 0; an
+equilibrium of Pi written here from MODEL.md sections 1-3 and 5 (not dea_twin's
+energy) and minimised by dense scipy.optimize; a bisection on the smallest eigenvalue
+of the dense Hessian (numpy.linalg.eigvalsh) for the fold that ``trace`` reports; the
+DE field v A / (z0 A0) computed here from the state's points for the breakdown rule.
+"""
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from dea_twin import load_scene
+from dea_twin.model import kernels
+from dea_twin.model.continuation import PULL_IN, trace
+from dea_twin.model.energy import Energy
+from dea_twin.model.errors import CommandError, SceneError
+from dea_twin.model.geometry import BLOCK, Q_BX, Q_EX, Q_TH
+from dea_twin.model.linalg import band_to_dense
+from dea_twin.model.sensing import capacitance
+from dea_twin.model.status import Status
+from dea_twin.model.system import System
+from dea_twin.model.twin import Twin
+
+EPS0 = 8.8541878128e-12
+# A film thinner than nominal (the coupling 2.5x stronger), a frame and unequal taxels.
+BASE = dict(electromechanics='maxwell', de_thickness=2.0e-5, frame_stiffness=[40.0, 90.0],
+            spacer_radius=[0.0025, 0.0022, 0.0028], max_voltage=8000.0)
+VOLTS = np.array([2500.0, 4700.0, 1300.0])
+# A soft-bias scene whose voltage branch of taxel 2 folds (pull-in) below max_voltage.
+SOFT = dict(electromechanics='maxwell', bias_stiffness=300.0, de_stiffness=2000.0,
+            max_voltage=30000.0)
+
+
+def _scene(**over):
+    return load_scene(None, **{**BASE, **over})
+
+
+def _fd(f, q, h):
+    """Central differences of f (n,) -> (m,) or scalar, step h (n,)."""
+    cols = []
+    for j in range(q.size):
+        e = np.zeros_like(q)
+        e[j] = h[j]
+        cols.append((np.asarray(f(q + e)) - np.asarray(f(q - e))) / (2 * h[j]))
+    return np.array(cols)
+
+
+def _steps(twin):
+    h = np.full(twin.system.n, 1e-7)
+    h[Q_TH::BLOCK] = 1e-5
+    return h
+
+
+@pytest.mark.parametrize('law', ['linear', 'neo_hookean', 'gent'])
+def test_enthalpy_gradient_and_hessian_against_differences(law):
+    twin = Twin(_scene(membrane_model=law, de_locking=6.0))
+    rng = np.random.default_rng(7)
+    q = twin.reference.q + 2e-5 * rng.standard_normal(twin.system.n)
+    h = _steps(twin)
+    for v in (VOLTS, np.array([6100.0, 800.0, 3900.0])):
+        e = twin.system.energy(np.zeros(3), voltage=v)
+        assert e.voltage is not None and not e.paper_laws
+        V, g, band = e.evaluate(q)
+        H = band_to_dense(band)
+        g_fd = _fd(e.value, q, h)
+        H_fd = _fd(e.gradient, q, h)
+        np.testing.assert_allclose(g, g_fd, rtol=1e-6, atol=1e-7 * np.max(np.abs(g)))
+        np.testing.assert_allclose(H, H_fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(H)))
+        # The electrical part alone (the bias springs' 1e7 N/m would hide it above):
+        # against differences of the electrical gradient, and far from zero.
+        e0 = twin.system.energy(np.zeros(3))
+        H_el = H - band_to_dense(e0.hessian_band(q))
+        H_el_fd = _fd(lambda x: e.gradient(x) - e0.gradient(x), q, h)
+        np.testing.assert_allclose(H_el, H_el_fd, rtol=1e-5, atol=1e-5 * np.max(np.abs(H_el)))
+        assert np.max(np.abs(H_el)) > 1.0          # N/m
+        # The DE_i1-DE_i2 cross term is in: B_i and E_i meet in no element of V, only
+        # in C_i(l_i1 + l_i2).
+        for i in range(3):
+            b, x = BLOCK * i + Q_BX, BLOCK * i + Q_EX
+            assert H_el[b, x] == H[b, x] and abs(H[b, x]) > 1e-3 * np.max(np.abs(H_el))
+        # The value: -1/2 sum C v^2 below V, C the sensing module's capacitance.
+        C = capacitance(twin.scene, twin.geometry.de_lengths(q, twin.geometry.points(q)))
+        V0 = twin.system.energy(np.zeros(3)).value(q)
+        assert V == pytest.approx(V0 - 0.5 * np.sum(C * v**2), rel=1e-12, abs=1e-15)
+
+
+def test_maxwell_at_zero_voltage_is_the_old_model_exactly():
+    old = Twin(_scene(electromechanics='stiffness_drop'))
+    new = Twin(_scene())
+    np.testing.assert_array_equal(new.reference.q, old.reference.q)
+    q = old.reference.q + 1e-5
+    for a in (np.zeros(3), None):
+        e_new = new.system.energy(np.zeros(3), voltage=None if a is None else np.zeros(3))
+        e_old = old.system.energy(np.zeros(3))
+        assert e_new.voltage is None
+        for x, y in zip(e_new.evaluate(q), e_old.evaluate(q)):
+            np.testing.assert_array_equal(x, y)
+    # An explicit zero voltage on the numpy path: the same numbers as the old numpy path.
+    prev = kernels.set_backend('numpy')
+    try:
+        e_zero = Energy(new.geometry, old.system.energy(np.zeros(3)).k[:, 1:3],
+                        voltage=np.zeros(3))
+        for x, y in zip(e_zero.evaluate(q), old.system.energy(np.zeros(3)).evaluate(q)):
+            np.testing.assert_array_equal(x, y)
+    finally:
+        kernels.set_backend(prev)
+    # A solve: back to 0 V from a charged state lands on the reference (c).
+    new.update(voltage=VOLTS)
+    back = new.update(voltage=[0.0, 0.0, 0.0])
+    assert back.ok
+    np.testing.assert_allclose(back.q, old.reference.q, rtol=0, atol=1e-11)
+
+
+# -- an independent Pi, from MODEL.md sections 1-3 and 5 ---------------------------------
+
+def _pi_model(scene, v):
+    """Pi(x) with x = per taxel [B_x, B_y, G_x, G_y, theta, E_x, E_y] then F_i (i < N),
+    written from MODEL.md 1-3 and 5 (state (b) and the anchors of section 2)."""
+    N = scene.n
+    r, lde, ls = scene.spacer_radius, scene.de_length, scene.silicone_length
+    kde, ks, kb = scene.de_stiffness, scene.silicone_stiffness, scene.bias_stiffness
+    kf = np.asarray(scene.frame_stiffness, float)
+    g = scene.gravity
+    L = float(np.sum(2 * ls + 2 * lde + 2 * r))
+    d = scene.prestretch
+    # state (b): 4N segments in series, one tension
+    seg_k = np.column_stack([ks, kde, kde, ks]).ravel()
+    T = d / np.sum(1.0 / seg_k)
+    lb = np.column_stack([ls, lde, lde, ls]) + T / np.column_stack([ks, kde, kde, ks])
+    x_a = 0.0
+    Hx, HF = [], []
+    for i in range(N):
+        Hx.append(x_a + lb[i, 0] + lb[i, 1] + r[i])
+        x_a += lb[i, 0] + lb[i, 1] + 2 * r[i] + lb[i, 2] + lb[i, 3]
+        HF.append(x_a)
+    H = np.column_stack([Hx, np.full(N, -scene.bias_anchor_depth)])
+    HF = np.column_stack([HF, np.zeros(N)])
+    eps = EPS0 * scene.relative_permittivity
+    A0 = np.pi * ((r + lde) ** 2 - r ** 2)
+
+    def norm(u):
+        return np.sqrt(u[0] ** 2 + u[1] ** 2)
+
+    def unpack(x):
+        blocks = x[:7 * N].reshape(N, 7)
+        F = list(x[7 * N:].reshape(N - 1, 2)) + [np.array([L + d, 0.0])]
+        return blocks, F
+
+    def pi(x):
+        blocks, F = unpack(x)
+        total = 0.0
+        A_pt = np.array([0.0, 0.0])
+        for i in range(N):
+            B, G, th, E = blocks[i, 0:2], blocks[i, 2:4], blocks[i, 4], blocks[i, 5:7]
+            c = np.array([np.cos(th), np.sin(th)])
+            C, D = G - r[i] * c, G + r[i] * c
+            l1, l2 = norm(C - B), norm(E - D)
+            s1, s2 = norm(B - A_pt), norm(F[i] - E)
+            total += scene.spacer_mass[i] * g * G[1]
+            total += 0.5 * kde[i] * ((l1 - lde[i]) ** 2 + (l2 - lde[i]) ** 2)
+            total += scene.de_mass[i] * g * ((C[1] + B[1]) / 2 + (D[1] + E[1]) / 2)
+            total += 0.5 * ks[i] * ((s1 - ls[i]) ** 2 + (s2 - ls[i]) ** 2)
+            total += scene.silicone_mass[i] * g * ((B[1] + A_pt[1]) / 2 + (E[1] + F[i][1]) / 2)
+            total += 0.5 * kb[i] * (norm(G - H[i]) - scene.bias_free_length[i]) ** 2
+            if i < N - 1:
+                total += 0.5 * kf[i] * np.sum((F[i] - HF[i]) ** 2)
+            lw = 0.5 * (l1 + l2)
+            A = np.pi * ((r[i] + lw) ** 2 - r[i] ** 2)
+            total -= 0.5 * eps * A ** 2 / (scene.de_thickness[i] * A0[i]) * v[i] ** 2
+            A_pt = F[i]
+        return total
+
+    def pack(points):
+        x = np.column_stack([points.B, points.G, points.theta, points.E]).ravel()
+        return np.concatenate([x, points.F[:-1].ravel()])
+
+    return pi, pack
+
+
+def test_maxwell_equilibrium_against_a_dense_scipy_minimisation():
+    twin = Twin(_scene())
+    state = twin.update(voltage=VOLTS)
+    assert state.ok
+    moved = np.max(np.abs(state.G - twin.reference.G))
+    assert moved > 1e-6            # the voltages move the spacers: the check is not empty
+    pi, pack = _pi_model(twin.scene, VOLTS)
+    x0 = pack(twin.reference.points)        # from the reference (c), not the answer
+    s = np.where(np.arange(x0.size) % 7 == 4, 1.0, 1e-2)
+    s[7 * twin.scene.n:] = 1e-2
+    E_ref = 19600.0 * 1e-4
+
+    def f(z):
+        return pi(z * s) / E_ref
+
+    def jac(z, h=1e-20):            # complex step: exact to rounding
+        out = np.empty(z.size)
+        for j in range(z.size):
+            zc = z.astype(complex)
+            zc[j] += 1j * h
+            out[j] = f(zc).imag / h
+        return out
+
+    def hess(z, h=1e-6):
+        return 0.5 * (lambda M: M + M.T)(_fd(jac, z, np.full(z.size, h)))
+
+    res = minimize(f, x0 / s, jac=jac, hess=hess, method='trust-exact',
+                   options={'gtol': 1e-12, 'maxiter': 500})
+    x = res.x * s
+    assert np.max(np.abs(jac(res.x))) < 1e-8     # scaled: ~2e-7 N
+    assert np.linalg.eigvalsh(hess(res.x))[0] > 0
+    G = x[:7 * twin.scene.n].reshape(-1, 7)[:, 2:4]
+    np.testing.assert_allclose(state.G, G, rtol=0, atol=1e-9)
+
+
+# -- the fold (pull-in) ------------------------------------------------------------------
+
+def _stable_at(twin, v, q):
+    """(stable, q): the equilibrium at [0, v, 0] warm from q, stable by the smallest
+    eigenvalue of its dense Hessian (not the solver's certificate); a solve that jumps
+    away (a spacer centre moving more than 0.2 mm) has not stayed on the branch."""
+    volts = np.array([0.0, v, 0.0])
+    a = (volts / twin.scene.full_activation_voltage) ** 2
+    st = twin.solve(a, q, voltage=volts)
+    G_old = twin.geometry.points(q).G
+    if not st.converged or np.max(np.abs(st.G - G_old)) > 2e-4:
+        return False, q
+    band = twin.system.energy(a, voltage=volts).hessian_band(st.q)
+    # theta as the arc r theta, so that every coordinate is a length
+    s = np.ones(twin.system.n)
+    s[Q_TH::BLOCK] = 1.0 / twin.scene.spacer_radius
+    dense = band_to_dense(band) * np.outer(s, s)
+    return bool(np.linalg.eigvalsh(dense)[0] > 0), st.q
+
+
+def _walk(twin, v0, v1, q, steps=12):
+    """(stable all the way, q at v1): the branch followed from v0 to v1 in short steps."""
+    for v in np.linspace(v0, v1, steps + 1)[1:]:
+        ok, q = _stable_at(twin, v, q)
+        if not ok:
+            return False, q
+    return True, q
+
+
+def _fold_by_bisection(twin, lo, hi, tol=0.05):
+    ok, q = _walk(twin, 0.0, lo, twin.reference.q, 40)
+    assert ok
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        ok, q_mid = _walk(twin, lo, mid, q)
+        if ok:
+            lo, q = mid, q_mid
+        else:
+            hi = mid
+    return lo, hi
+
+
+@pytest.fixture(scope='module')
+def soft_trace():
+    scene = load_scene(None, **SOFT)
+    return scene, trace(scene, 'voltage:2', 0.0, 30000.0, max_points=120)
+
+
+def test_trace_reports_the_maxwell_fold_as_pull_in_at_the_eigenvalue_bisection(soft_trace):
+    scene, branch = soft_trace
+    pulls = [e for e in branch.events if e.kind == PULL_IN]
+    assert len(pulls) == 1, branch.events
+    v_fold = pulls[0].lam
+    assert 'taxel 2' in pulls[0].note and f'{v_fold:.6g} V' in pulls[0].note
+    assert branch.stable[:pulls[0].index].all() and not branch.stable[pulls[0].index]
+    lo, hi = _fold_by_bisection(Twin(scene), 0.5 * v_fold, 1.5 * v_fold)
+    assert lo <= v_fold + 1e-6 * v_fold and v_fold <= hi + 1e-6 * v_fold, (lo, v_fold, hi)
+
+
+def test_a_voltage_past_the_fold_is_flagged_pull_in_naming_taxel_and_fold(soft_trace):
+    scene, branch = soft_trace
+    v_fold = [e for e in branch.events if e.kind == PULL_IN][0].lam
+    twin = Twin(scene)
+    below = twin.update(voltage=[0.0, 0.9 * v_fold, 0.0])
+    assert below.ok
+    past = twin.update(voltage=[0.0, 1.1 * v_fold, 0.0])
+    assert not past.ok and past.status == Status.FOLD
+    assert 'pull-in' in past.message and 'taxel 2' in past.message
+    named = float(past.message.split('taxel 2 at ')[1].split(' V')[0])
+    assert named == pytest.approx(v_fold, rel=1e-4)
+    assert twin.state is below            # nothing past the fold was adopted
+
+
+# -- breakdown ---------------------------------------------------------------------------
+
+def _fields(state, scene, v):
+    """E_i = v_i / z_i, z_i = z0 A0 / A (MODEL.md 11, 5), from the state's points."""
+    p = state.points
+    l = 0.5 * (np.hypot(*(p.C - p.B).T) + np.hypot(*(p.E - p.D).T))
+    r = scene.spacer_radius
+    A = np.pi * ((r + l) ** 2 - r ** 2)
+    A0 = np.pi * ((r + scene.de_length) ** 2 - r ** 2)
+    return v / (scene.de_thickness * A0 / A)
+
+
+@pytest.mark.parametrize('coupling', ['maxwell', 'stiffness_drop'])
+def test_breakdown_flags_the_taxel_past_its_field_and_not_below(coupling):
+    twin = Twin(_scene(electromechanics=coupling))
+    v = np.array([1000.0, 4000.0, 0.0])
+    st = twin.update(voltage=v) if coupling == 'maxwell' else twin.update(
+        activation=(v / twin.scene.full_activation_voltage) ** 2)
+    assert st.ok
+    E = _fields(st, twin.scene, v)
+    twin.reconfigure(breakdown_field=float(0.5 * (E[0] + E[1])))
+    st = twin.state
+    hit = [x for x in st.violations if 'breakdown' in x]
+    assert not st.physical and len(hit) == 1 and hit[0].startswith('taxel 2:'), st.violations
+    E = _fields(st, twin.scene, v)
+    twin.reconfigure(breakdown_field=float(E[1] * (1 + 1e-6)))
+    assert twin.state.physical, twin.state.violations
+
+
+# -- every path --------------------------------------------------------------------------
+
+def test_reconfigure_to_maxwell_matches_a_twin_built_so():
+    twin = Twin(_scene(electromechanics='stiffness_drop'))
+    twin.update(voltage=VOLTS)
+    st = twin.reconfigure(electromechanics='maxwell')
+    fresh = Twin(_scene()).update(voltage=VOLTS)
+    assert st.ok and fresh.ok
+    np.testing.assert_allclose(st.q, fresh.q, rtol=0, atol=1e-10)
+    # an activation under maxwell is v = V_full sqrt(a)
+    v = np.minimum(VOLTS, twin.scene.full_activation_voltage)
+    a = (v / twin.scene.full_activation_voltage) ** 2
+    by_v = Twin(_scene()).update(voltage=v)
+    by_a = Twin(_scene()).update(activation=a)
+    np.testing.assert_allclose(by_a.q, by_v.q, rtol=0, atol=1e-10)
+
+
+def test_maxwell_strokes_are_not_the_stiffness_drop_strokes():
+    """An activation of 1 under maxwell is V_full on the DE, not the 20 % rule."""
+    a = [0.0, 1.0, 0.0]
+    m = Twin(load_scene(None, electromechanics='maxwell')).update(activation=a)
+    s = Twin(load_scene(None)).update(activation=a)
+    assert m.ok and s.ok
+    assert 3 < s.stroke[1] / m.stroke[1] < 100     # MODEL.md 11: ~14x at nominal values
+
+
+def test_a_study_runs_under_maxwell():
+    from dea_twin.model.studies import run_study
+    r = run_study('bias_stiffness', load_scene(None, electromechanics='maxwell'),
+                  values=[1e4, 1e6], activated=(2,))
+    d = run_study('bias_stiffness', load_scene(None), values=[1e4, 1e6], activated=(2,))
+    assert np.all(np.isfinite(r.stroke)) and not np.allclose(r.stroke, d.stroke)
+
+
+# -- hostile -----------------------------------------------------------------------------
+
+def test_nan_voltage_is_one_clear_error():
+    twin = Twin(_scene())
+    with pytest.raises(CommandError, match='taxel 2 value nan is not finite'):
+        twin.update(voltage=[0.0, float('nan'), 0.0])
+    with pytest.raises(ValueError, match='finite'):
+        Energy(twin.geometry, np.full((3, 2), 19600.0), voltage=[0.0, np.nan, 0.0])
+
+
+@pytest.mark.parametrize('value', [-1.0, float('nan'), float('inf'), 'high'])
+def test_breakdown_field_out_of_range_is_a_scene_error(value):
+    with pytest.raises(SceneError, match='breakdown_field'):
+        load_scene(None, breakdown_field=value)
+
+
+def test_electromechanics_bogus_is_a_scene_error():
+    with pytest.raises(SceneError, match="electromechanics.*'maxwell'"):
+        load_scene(None, electromechanics='bogus')
+
+
+def test_no_stiffness_pull_in_rule_under_maxwell():
+    """s a >= 1 is refused under stiffness_drop; under maxwell the same command solves."""
+    scene = dict(activation_drop=0.5, max_voltage=8000.0)
+    with pytest.raises(CommandError, match='pull-in'):
+        Twin(load_scene(None, **scene)).update(voltage=[0.0, 6000.0, 0.0])
+    st = Twin(load_scene(None, electromechanics='maxwell', **scene)).update(
+        voltage=[0.0, 6000.0, 0.0])
+    assert st.ok
