@@ -34,7 +34,10 @@ def rng(seed: int = 0) -> np.random.Generator:
 
 
 def energy_of(twin, state) -> Energy:
-    """The Energy a state was solved with (its activation folded in)."""
+    """The Energy a state was solved with (its activation folded in; under
+    electromechanics 'maxwell' the enthalpy at its DE voltages)."""
+    if twin.scene.electromechanics == 'maxwell':
+        return twin.system.energy(state.activation, state.voltage)
     return Energy(twin.geometry, effective_de_stiffness(state.activation, twin.scene))
 
 

@@ -380,3 +380,33 @@ def test_no_stiffness_pull_in_rule_under_maxwell():
     st = Twin(load_scene(None, electromechanics='maxwell', **scene)).update(
         voltage=[0.0, 6000.0, 0.0])
     assert st.ok
+
+
+def test_cli_solve_and_trace_take_maxwell(capsys, tmp_path):
+    import json
+    from dea_twin.cli import main
+    sets = ['--set', 'electromechanics=maxwell', '--set', 'de_thickness=2.0e-5']
+    assert main(['solve', 'config/three_taxel.yaml', *sets, '--voltage', '0,4000,0',
+                 '--json']) == 0
+    record = json.loads(capsys.readouterr().out)
+    api = Twin(load_scene('config/three_taxel.yaml', electromechanics='maxwell',
+                          de_thickness=2.0e-5)).update(voltage=[0.0, 4000.0, 0.0])
+    assert record['converged'] and record['physical']
+    np.testing.assert_allclose([t['stroke'] for t in record['taxels']], api.stroke,
+                               rtol=0, atol=1e-12)
+    soft = [x for k, v in SOFT.items() for x in ('--set', f'{k}={v}')]
+    assert main(['trace', 'config/three_taxel.yaml', 'voltage:2', '0', '30000', *soft,
+                 '--max-points', '40', '-o', str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert 'pull-in at voltage:2 = ' in out and 'taxel 2 at ' in out
+
+
+def test_a_maxwell_state_is_a_verified_minimum_of_pi_for_each_law():
+    from helpers import assert_verified_minimum
+    for law in ('linear', 'neo_hookean', 'gent'):
+        twin = Twin(_scene(membrane_model=law, de_locking=6.0))
+        st = twin.update(voltage=VOLTS)
+        assert_verified_minimum(twin, st)
+        # and not one of V alone: the enthalpy's gradient is what vanishes there
+        g_v = twin.system.energy(np.zeros(3)).gradient(st.q)
+        assert np.max(np.abs(g_v)) > 1e-3
