@@ -16,9 +16,9 @@ corrector on the bordered system
 which stays regular through a fold, where H_z alone is singular (natural-parameter
 continuation stops there). The lowest eigenvalue of H_z tells stable (> 0) from
 unstable parts. A fold is where t_mu changes sign (under ``electromechanics: maxwell``
-located to rounding by bisection of the arclength step that crossed it); a bifurcation is an eigenvalue crossing zero
-without it. g_mu = d(grad V)/d(mu) is a central difference (any
-scene key can be the parameter); everything else is analytic.
+located to rounding by bisection of the arclength step that crossed it); a bifurcation
+is an eigenvalue crossing zero without it. g_mu = d(grad V)/d(mu) is a central
+difference (any scene key can be the parameter); everything else is analytic.
 
 Pull-in: under ``electromechanics: stiffness_drop`` (MODEL.md 4) the trace of a command
 stops where s a reaches 1 (the DE would lose all stiffness), an event 'pull-in' at the
@@ -293,7 +293,7 @@ def _fold_event(par: Parameter, scene: Scene, lam_f: float, index: int, H_before
     stability there (MODEL.md 11), with the voltage and taxel; else 'fold'."""
     if (par.taxel is not None and scene.electromechanics == 'maxwell'
             and np.linalg.eigvalsh(H_before)[0] > 0 >= np.linalg.eigvalsh(H_after)[0]):
-        return Event(PULL_IN, lam_f, index,
+        return Event(PULL_IN, float(lam_f), index,
                      f'the voltage branch folds (Maxwell pull-in): taxel {par.taxel + 1} at '
                      f'{par.voltage_at(lam_f):.6g} V, stability lost')
     return Event(FOLD, lam_f, index, 'limit point: the branch turns back')
