@@ -270,8 +270,8 @@ def test_trace_reports_the_maxwell_fold_as_pull_in_at_the_eigenvalue_bisection(s
     v_fold = pulls[0].lam
     assert 'taxel 2' in pulls[0].note and f'{v_fold:.6g} V' in pulls[0].note
     assert branch.stable[:pulls[0].index].all() and not branch.stable[pulls[0].index]
-    lo, hi = _fold_by_bisection(Twin(scene), 0.5 * v_fold, 1.5 * v_fold)
-    assert lo <= v_fold + 1e-6 * v_fold and v_fold <= hi + 1e-6 * v_fold, (lo, v_fold, hi)
+    lo, hi = _fold_by_bisection(Twin(scene), 0.5 * v_fold, 1.5 * v_fold, tol=0.005)
+    assert lo - 1e-7 * v_fold <= v_fold <= hi + 1e-7 * v_fold, (lo, v_fold, hi)
 
 
 def test_a_voltage_past_the_fold_is_flagged_pull_in_naming_taxel_and_fold(soft_trace):
@@ -410,3 +410,18 @@ def test_a_maxwell_state_is_a_verified_minimum_of_pi_for_each_law():
         # and not one of V alone: the enthalpy's gradient is what vanishes there
         g_v = twin.system.energy(np.zeros(3)).gradient(st.q)
         assert np.max(np.abs(g_v)) > 1e-3
+
+
+def test_an_activation_trace_folds_at_the_voltage_traces_pull_in(soft_trace):
+    scene, branch = soft_trace
+    v_fold = [e for e in branch.events if e.kind == PULL_IN][0].lam
+    by_a = trace(scene, 'activation:2', 0.0, 30.0, max_points=60)
+    pulls = [e for e in by_a.events if e.kind == PULL_IN]
+    assert len(pulls) == 1
+    v = scene.full_activation_voltage * np.sqrt(pulls[0].lam)
+    assert v == pytest.approx(v_fold, rel=1e-7)
+    assert f'{v:.6g} V' in pulls[0].note
+    # the seam refuses an activation below 0, which has no voltage
+    twin = Twin(scene)
+    with pytest.raises(CommandError, match='taxel 2: activation -0.25 < 0'):
+        twin.solve(np.array([0.0, -0.25, 0.0]), twin.reference.q)

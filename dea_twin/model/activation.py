@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import PullInError
+from .errors import CommandError, PullInError
 from .scene import Scene
 
 
@@ -42,11 +42,16 @@ def effective_de_stiffness(activation: np.ndarray, scene: Scene,
 def de_voltage(activation: np.ndarray, scene: Scene,
                voltage: np.ndarray | None = None) -> np.ndarray:
     """(N,) the DE voltages [V] of a command: ``voltage`` as given, or V_full sqrt(a_i)
-    of the activations (N,). The field of the breakdown rule uses it under either
+    of the activations (N,) (CommandError for an a_i < 0). The field of the breakdown rule uses it under either
     coupling; under ``maxwell`` it is what the enthalpy takes."""
     if voltage is not None:
         return np.asarray(voltage, dtype=float)
-    return scene.full_activation_voltage * np.sqrt(np.asarray(activation, dtype=float))
+    a = np.asarray(activation, dtype=float)
+    if np.any(a < 0):
+        i = int(np.flatnonzero(a < 0)[0])
+        raise CommandError(f'taxel {i + 1}: activation {float(a[i])!r} < 0 has no voltage '
+                           '(v = V_full sqrt(a))')
+    return scene.full_activation_voltage * np.sqrt(a)
 
 
 def coupling(activation: np.ndarray, scene: Scene, voltage: np.ndarray | None = None

@@ -16,7 +16,7 @@ corrector on the bordered system
 which stays regular through a fold, where H_z alone is singular (natural-parameter
 continuation stops there). The lowest eigenvalue of H_z tells stable (> 0) from
 unstable parts. A fold is where t_mu changes sign (under ``electromechanics: maxwell``
-located to rounding by bisection of the arclength step that crossed it); a bifurcation
+located to rounding by bisection along the chord of the step that crossed it); a bifurcation
 is an eigenvalue crossing zero without it. g_mu = d(grad V)/d(mu) is a central
 difference (any scene key can be the parameter); everything else is analytic.
 
@@ -25,7 +25,8 @@ stops where s a reaches 1 (the DE would lose all stiffness), an event 'pull-in' 
 value extrapolated from the last points. Under ``maxwell`` (MODEL.md 11) there is no
 such edge: pull-in is a true fold of the voltage branch, where stability is lost, and
 that fold is reported as the event 'pull-in' with its voltage and taxel (the branch
-goes on, unstable, past it).
+goes on, unstable, past it). There a step that changes the stability without a fold
+is halved until confirmed (a long step near the pull-in can land on another branch).
 
 Dense linear algebra: tracing is an analysis tool for moderate N (n <= ~2000).
 """
@@ -80,7 +81,9 @@ class Branch:
 class Parameter:
     """How a parameter value lambda becomes an Energy: a scene key or a taxel command.
     taxel: the commanded taxel (0-based) of a 'voltage:i' or 'activation:i', else None;
-    voltage_at: its DE voltage [V] at lambda (the pull-in event's voltage)."""
+    voltage_at: its DE voltage [V] at lambda (the pull-in event's voltage); lower: the
+    smallest lambda with an energy, or None (an activation under ``maxwell`` is
+    v = V_full sqrt(a): none below 0)."""
 
     name: str
     energy_at: Callable[[float], Energy]
@@ -88,6 +91,7 @@ class Parameter:
     activation_at: Callable[[float], np.ndarray]
     taxel: int | None = None
     voltage_at: Callable[[float], float] | None = None
+    lower: float | None = None        # below it lambda has no energy (a Maxwell activation)
 
 
 def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None) -> Parameter:
@@ -117,16 +121,23 @@ def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None
             return (float(lam) if name == 'voltage'
                     else scene.full_activation_voltage * math.sqrt(max(lam, 0.0)))
 
+        maxwell = scene.electromechanics == 'maxwell'
+        lower = 0.0 if maxwell and name == 'activation' else None
+
         def energy_at(lam: float) -> Energy:
+            if lower is not None and lam < lower:
+                raise SceneError(f"parameter '{spec}': activation {lam!r} < 0 has no voltage "
+                                 'under electromechanics maxwell (v = V_full sqrt(a))')
             a = activation_at(lam)
             v = None
-            if name == 'voltage' and scene.electromechanics == 'maxwell':
+            if name == 'voltage' and maxwell:
                 v = scene.full_activation_voltage * np.sqrt(base)
                 v[taxel] = lam
             k_de, v_de = coupling(a, scene, v)
             return Energy(geometry, k_de, voltage=v_de)
 
-        return Parameter(spec, energy_at, lambda lam: scene, activation_at, taxel, voltage_at)
+        return Parameter(spec, energy_at, lambda lam: scene, activation_at, taxel, voltage_at,
+                         lower)
     if name not in KEY_BY_NAME or KEY_BY_NAME[name].rule in ('choice', 'count'):
         raise SceneError(f"parameter '{spec}': not 'voltage:i', 'activation:i' or a numeric "
                          f'scene key')
@@ -203,6 +214,11 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
 
     def grad_mu(z: np.ndarray, mu: float) -> np.ndarray:
         h = 1e-6
+        if par.lower is not None and min(start + (mu - h) * span,
+                                         start + (mu + h) * span) < par.lower:
+            # one side of the difference leaves the parameter's domain: one-sided
+            side = h if start + (mu + h) * span >= par.lower else -h
+            return (grad(z, mu + side) - grad(z, mu)) / side
         return (grad(z, mu + h) - grad(z, mu - h)) / (2 * h)
 
     z = q0 / sc.s
@@ -221,6 +237,8 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
     t = _unit(np.concatenate([w * dz, [1.0]]))
     points = [(mu, z.copy(), H)]
     events: list[Event] = []
+    maxwell = scene.electromechanics == 'maxwell'
+    stable_last = maxwell and bool(np.linalg.eigvalsh(H)[0] > 0)
     ds = step
     while len(points) < max_points:
         y_prev = np.concatenate([w * z, [mu]])
@@ -244,12 +262,19 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
             continue
         if t_new @ t < 0:                    # keep the orientation along the branch
             t_new = -t_new
+        if maxwell:
+            stable_new = bool(np.linalg.eigvalsh(H_new)[0] > 0)
+            if stable_new != stable_last and t_new[-1] * t[-1] > 0 and ds > 1e-3 * step:
+                # Stability changed in one step without a fold: near the pull-in a long
+                # step may land on another branch; taken only once confirmed by shorter ones.
+                ds *= 0.5
+                continue
+            stable_last = stable_new
         z, mu = y[:-1] / w, float(y[-1])
         if t_new[-1] * t[-1] < 0:
             # Under maxwell located to rounding (the pull-in voltage); else, as before
             # the Maxwell coupling, where t_mu, linear between the points, is 0.
-            mu_f = (_fold(y_prev, t, ds, w, grad, hess, grad_mu)
-                    if scene.electromechanics == 'maxwell' else None)
+            mu_f = _fold(y_prev, y, t, w, grad, hess, grad_mu) if maxwell else None
             if mu_f is None:
                 frac = t[-1] / (t[-1] - t_new[-1])
                 mu_f = float(y_prev[-1]) + frac * (mu - float(y_prev[-1]))
@@ -267,22 +292,25 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
     return _branch(par, scene, sc, start, span, points, events)
 
 
-def _fold(y_prev, t, ds, w, grad, hess, grad_mu, bisections: int = 48) -> float | None:
-    """mu at the fold crossed by the arclength step ds from y_prev along t: bisection of
-    the step on the sign of the corrected tangent's mu part (the fold is where it is 0),
-    to rounding; None when a corrector fails on the way."""
-    lo, hi = 0.0, ds
+def _fold(y_prev, y_new, t, w, grad, hess, grad_mu, bisections: int = 48) -> float | None:
+    """mu at the fold between the branch points y_prev (before it, tangent t) and y_new
+    (after it): bisection along the chord between them, each point corrected onto the
+    branch in the hyperplane normal to the chord, on the sign of the corrected
+    tangent's mu part (0 at the fold), to rounding; None when a corrector fails."""
+    chord = y_new - y_prev
+    d = _unit(chord)
+    lo, hi = 0.0, 1.0
     mu_lo = float(y_prev[-1])
     for _ in range(bisections):
         mid = 0.5 * (lo + hi)
-        y, _, t_mid, _ = _corrector(y_prev + mid * t, t, w, grad, hess, grad_mu)
+        y, _, t_mid, _ = _corrector(y_prev + mid * chord, d, w, grad, hess, grad_mu)
         if y is None:
             return None
         if t_mid[-1] * t[-1] > 0:
             lo, mu_lo = mid, float(y[-1])
         else:
             hi = mid
-        if hi - lo <= 1e-13 * ds:
+        if hi - lo <= 1e-13:
             break
     return mu_lo
 

@@ -44,6 +44,7 @@ from .geometry import (AX, AY, BANDWIDTH, BX, BY, EX, EY, FX, FY, GX, GY, N_LOCA
                        Geometry)
 from .laws import capacitance_terms, gent_law, linear_law, neo_hookean_law, tension_only_law
 from .sensing import EPS0
+from .text import shown
 
 N_SPRINGS = 5  # S_i1, DE_i1, DE_i2, S_i2, B_i
 
@@ -195,7 +196,7 @@ class Energy:
             voltage = np.array(voltage, dtype=float)
             if voltage.shape != (geometry.scene.n,) or not np.all(np.isfinite(voltage)):
                 raise ValueError(f'Energy voltage must be {geometry.scene.n} finite numbers '
-                                 f'[V], got shape {voltage.shape}')
+                                 f'[V], got {shown(voltage)}')
         if like is not None:
             if (like.geometry is not geometry or bias_free_length is not None
                     or gravity_scale != 1.0 or rest_length is not None):
