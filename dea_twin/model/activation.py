@@ -42,8 +42,8 @@ def effective_de_stiffness(activation: np.ndarray, scene: Scene,
 def de_voltage(activation: np.ndarray, scene: Scene,
                voltage: np.ndarray | None = None) -> np.ndarray:
     """(N,) the DE voltages [V] of a command: ``voltage`` as given, or V_full sqrt(a_i)
-    of the activations (N,) (CommandError for an a_i < 0). The field of the breakdown rule uses it under either
-    coupling; under ``maxwell`` it is what the enthalpy takes."""
+    of the activations (N,) (CommandError for an a_i < 0). The field of the breakdown
+    rule uses it under either coupling; under ``maxwell`` it is what the enthalpy takes."""
     if voltage is not None:
         return np.asarray(voltage, dtype=float)
     a = np.asarray(activation, dtype=float)
