@@ -15,9 +15,18 @@ corrector on the bordered system
 
 which stays regular through a fold, where H_z alone is singular (natural-parameter
 continuation stops there). The lowest eigenvalue of H_z tells stable (> 0) from
-unstable parts. A fold is where t_mu changes sign; a bifurcation is an eigenvalue
-crossing zero without it. g_mu = d(grad V)/d(mu) is a central difference (any
-scene key can be the parameter); everything else is analytic.
+unstable parts. A fold is where t_mu changes sign (under ``electromechanics: maxwell``
+located to rounding by bisection along the chord of the step that crossed it); a bifurcation
+is an eigenvalue crossing zero without it. g_mu = d(grad V)/d(mu) is a central
+difference (any scene key can be the parameter); everything else is analytic.
+
+Pull-in: under ``electromechanics: stiffness_drop`` (MODEL.md 4) the trace of a command
+stops where s a reaches 1 (the DE would lose all stiffness), an event 'pull-in' at the
+value extrapolated from the last points. Under ``maxwell`` (MODEL.md 11) there is no
+such edge: pull-in is a true fold of the voltage branch, where stability is lost, and
+that fold is reported as the event 'pull-in' with its voltage and taxel (the branch
+goes on, unstable, past it). There a step that changes the stability without a fold
+is halved until confirmed (a long step near the pull-in can land on another branch).
 
 Dense linear algebra: tracing is an analysis tool for moderate N (n <= ~2000).
 """
@@ -31,7 +40,7 @@ from typing import Callable
 
 import numpy as np
 
-from .activation import effective_de_stiffness
+from .activation import coupling
 from .energy import Energy
 from .linalg import band_to_dense
 from .errors import EquilibriumError, PullInError, SceneError
@@ -70,12 +79,19 @@ class Branch:
 
 @dataclass(frozen=True)
 class Parameter:
-    """How a parameter value lambda becomes an Energy: a scene key or a taxel command."""
+    """How a parameter value lambda becomes an Energy: a scene key or a taxel command.
+    taxel: the commanded taxel (0-based) of a 'voltage:i' or 'activation:i', else None;
+    voltage_at: its DE voltage [V] at lambda (the pull-in event's voltage); lower: the
+    smallest lambda with an energy, or None (an activation under ``maxwell`` is
+    v = V_full sqrt(a): none below 0)."""
 
     name: str
     energy_at: Callable[[float], Energy]
     start_scene: Callable[[float], Scene]
     activation_at: Callable[[float], np.ndarray]
+    taxel: int | None = None
+    voltage_at: Callable[[float], float] | None = None
+    lower: float | None = None        # below it lambda has no energy (a Maxwell activation)
 
 
 def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None) -> Parameter:
@@ -101,10 +117,27 @@ def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None
             a[taxel] = (lam / scene.full_activation_voltage) ** 2 if name == 'voltage' else lam
             return a
 
-        def energy_at(lam: float) -> Energy:
-            return Energy(geometry, effective_de_stiffness(activation_at(lam), scene))
+        def voltage_at(lam: float) -> float:
+            return (float(lam) if name == 'voltage'
+                    else scene.full_activation_voltage * math.sqrt(max(lam, 0.0)))
 
-        return Parameter(spec, energy_at, lambda lam: scene, activation_at)
+        maxwell = scene.electromechanics == 'maxwell'
+        lower = 0.0 if maxwell and name == 'activation' else None
+
+        def energy_at(lam: float) -> Energy:
+            if lower is not None and lam < lower:
+                raise SceneError(f"parameter '{spec}': activation {lam!r} < 0 has no voltage "
+                                 'under electromechanics maxwell (v = V_full sqrt(a))')
+            a = activation_at(lam)
+            v = None
+            if name == 'voltage' and maxwell:
+                v = scene.full_activation_voltage * np.sqrt(base)
+                v[taxel] = lam
+            k_de, v_de = coupling(a, scene, v)
+            return Energy(geometry, k_de, voltage=v_de)
+
+        return Parameter(spec, energy_at, lambda lam: scene, activation_at, taxel, voltage_at,
+                         lower)
     if name not in KEY_BY_NAME or KEY_BY_NAME[name].rule in ('choice', 'count'):
         raise SceneError(f"parameter '{spec}': not 'voltage:i', 'activation:i' or a numeric "
                          f'scene key')
@@ -121,7 +154,8 @@ def parameter(scene: Scene, spec: str, base_activation: np.ndarray | None = None
 
     def scene_energy(lam: float) -> Energy:
         s = scene_at(lam)
-        return Energy(Geometry(s), effective_de_stiffness(base, s))
+        k_de, v_de = coupling(base, s)
+        return Energy(Geometry(s), k_de, voltage=v_de)
 
     return Parameter(spec, scene_energy, scene_at, lambda lam: base)
 
@@ -180,6 +214,11 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
 
     def grad_mu(z: np.ndarray, mu: float) -> np.ndarray:
         h = 1e-6
+        if par.lower is not None and min(start + (mu - h) * span,
+                                         start + (mu + h) * span) < par.lower:
+            # one side of the difference leaves the parameter's domain: one-sided
+            side = h if start + (mu + h) * span >= par.lower else -h
+            return (grad(z, mu + side) - grad(z, mu)) / side
         return (grad(z, mu + h) - grad(z, mu - h)) / (2 * h)
 
     z = q0 / sc.s
@@ -198,6 +237,8 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
     t = _unit(np.concatenate([w * dz, [1.0]]))
     points = [(mu, z.copy(), H)]
     events: list[Event] = []
+    maxwell = scene.electromechanics == 'maxwell'
+    stable_last = maxwell and bool(np.linalg.eigvalsh(H)[0] > 0)
     ds = step
     while len(points) < max_points:
         y_prev = np.concatenate([w * z, [mu]])
@@ -221,11 +262,24 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
             continue
         if t_new @ t < 0:                    # keep the orientation along the branch
             t_new = -t_new
+        if maxwell:
+            stable_new = bool(np.linalg.eigvalsh(H_new)[0] > 0)
+            if stable_new != stable_last and t_new[-1] * t[-1] > 0 and ds > 1e-3 * step:
+                # Stability changed in one step without a fold: near the pull-in a long
+                # step may land on another branch; taken only once confirmed by shorter ones.
+                ds *= 0.5
+                continue
+            stable_last = stable_new
         z, mu = y[:-1] / w, float(y[-1])
         if t_new[-1] * t[-1] < 0:
-            frac = t[-1] / (t[-1] - t_new[-1])
-            lam_f = start + span * (float(y_prev[-1]) + frac * (mu - float(y_prev[-1])))
-            events.append(Event(FOLD, lam_f, len(points), 'limit point: the branch turns back'))
+            # Under maxwell located to rounding (the pull-in voltage); else, as before
+            # the Maxwell coupling, where t_mu, linear between the points, is 0.
+            mu_f = _fold(y_prev, y, t, w, grad, hess, grad_mu) if maxwell else None
+            if mu_f is None:
+                frac = t[-1] / (t[-1] - t_new[-1])
+                mu_f = float(y_prev[-1]) + frac * (mu - float(y_prev[-1]))
+            events.append(_fold_event(par, scene, start + span * mu_f, len(points),
+                                      points[-1][2], H_new))
         t = t_new
         points.append((mu, z.copy(), H_new))
         # Arclength control: lengthen while the corrector converges fast.
@@ -236,6 +290,41 @@ def trace(scene: Scene, spec: str, start: float, stop: float, *,
         if mu >= 1.0 or mu < -1.0:
             break
     return _branch(par, scene, sc, start, span, points, events)
+
+
+def _fold(y_prev, y_new, t, w, grad, hess, grad_mu, bisections: int = 48) -> float | None:
+    """mu at the fold between the branch points y_prev (before it, tangent t) and y_new
+    (after it): bisection along the chord between them, each point corrected onto the
+    branch in the hyperplane normal to the chord, on the sign of the corrected
+    tangent's mu part (0 at the fold), to rounding; None when a corrector fails."""
+    chord = y_new - y_prev
+    d = _unit(chord)
+    lo, hi = 0.0, 1.0
+    mu_lo = float(y_prev[-1])
+    for _ in range(bisections):
+        mid = 0.5 * (lo + hi)
+        y, _, t_mid, _ = _corrector(y_prev + mid * chord, d, w, grad, hess, grad_mu)
+        if y is None:
+            return None
+        if t_mid[-1] * t[-1] > 0:
+            lo, mu_lo = mid, float(y[-1])
+        else:
+            hi = mid
+        if hi - lo <= 1e-13:
+            break
+    return mu_lo
+
+
+def _fold_event(par: Parameter, scene: Scene, lam_f: float, index: int, H_before: np.ndarray,
+                H_after: np.ndarray) -> Event:
+    """The event of a fold at lam_f: 'pull-in' where a Maxwell voltage branch loses its
+    stability there (MODEL.md 11), with the voltage and taxel; else 'fold'."""
+    if (par.taxel is not None and scene.electromechanics == 'maxwell'
+            and np.linalg.eigvalsh(H_before)[0] > 0 >= np.linalg.eigvalsh(H_after)[0]):
+        return Event(PULL_IN, float(lam_f), index,
+                     f'the voltage branch folds (Maxwell pull-in): taxel {par.taxel + 1} at '
+                     f'{par.voltage_at(lam_f):.6g} V, stability lost')
+    return Event(FOLD, lam_f, index, 'limit point: the branch turns back')
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -285,7 +374,7 @@ def _branch(par, scene, sc, start, span, points, events) -> Branch:
     for e in events:
         if e.kind == 'domain edge':
             events[events.index(e)] = Event(e.kind, float(lam[-1]), e.index, e.note)
-        if e.kind == PULL_IN:
+        if e.kind == PULL_IN and math.isnan(e.lam):
             # The DE stiffness, and with it the lowest eigenvalue, goes to zero at
             # pull-in: extrapolate the last two points linearly to eig = 0.
             lam_p = lam[-1]
@@ -293,7 +382,8 @@ def _branch(par, scene, sc, start, span, points, events) -> Branch:
                 lam_p = lam[-1] - eig[-1] * (lam[-1] - lam[-2]) / (eig[-1] - eig[-2])
             events[events.index(e)] = Event(PULL_IN, float(lam_p), e.index, e.note)
     for k in range(1, len(points)):
-        if stable[k] != stable[k - 1] and not any(e.kind == FOLD and e.index == k for e in events):
+        if stable[k] != stable[k - 1] and not any(e.kind in (FOLD, PULL_IN) and e.index == k
+                                                  for e in events):
             frac = eig[k - 1] / (eig[k - 1] - eig[k])
             events.append(Event(BIFURCATION, float(lam[k - 1] + frac * (lam[k] - lam[k - 1])), k,
                                 'an eigenvalue crosses zero: stability changes'))
