@@ -80,7 +80,7 @@ def test_bistable_bias_hysteresis_and_snap_through():
     up, down = [], []
     for lc in ramp:
         up.append(twin.reconfigure(bias_free_length=float(lc)))
-    snaps = list(twin.events)
+    snaps = list(twin.snap_throughs)
     for lc in ramp[::-1]:
         down.append(twin.reconfigure(bias_free_length=float(lc)))
     down = down[::-1]
@@ -199,12 +199,12 @@ def test_command_crossing_a_fold_snaps_and_the_path_matters():
     twin.update(activation=[1.0])
     for lc in np.linspace(0.008, 0.0194, 40):
         twin.reconfigure(bias_free_length=float(lc))
-    assert not twin.events
+    assert not twin.snap_throughs
     high = twin.state.G[0, 1]
     states = [twin.update(activation=[a]) for a in np.linspace(1.0, 0.0, 6)]
     snapped = [s for s in states if s.snap is not None]
     assert len(snapped) == 1 and snapped[0] is states[-1]
-    assert snapped[0].snap.jump > 3e-3 and twin.events == [snapped[0].snap]
+    assert snapped[0].snap.jump > 3e-3 and twin.snap_throughs == [snapped[0].snap]
     back = twin.update(activation=[1.0])
     assert back.ok and back.snap is None and high - back.G[0, 1] > 3e-3
     for s in states + [back]:

@@ -276,10 +276,10 @@ def test_a_count_key_is_not_interpolated_along_a_snap_through():
     twin = dea_twin.Twin(dea_twin.load_scene(None, **BISTABLE))
     for lc in np.linspace(0.008, 0.018, 6):
         twin.reconfigure(bias_free_length=float(lc))
-    assert not twin.events
+    assert not twin.snap_throughs
     state = bounded(lambda: twin.reconfigure(bias_free_length=0.02, max_iterations=57))
     assert state.ok and twin.scene.max_iterations == 57
-    assert twin.events and twin.events[-1].jump > 3e-3      # it did snap through
+    assert twin.snap_throughs and twin.snap_throughs[-1].jump > 3e-3      # it did snap through
 
 
 def test_the_node_s_start_up_checks_are_one_pure_function():

@@ -118,7 +118,7 @@ def test_reconfigure_that_jumps_branches_records_a_snap_through():
     s = twin.reconfigure(gravity=9.6)
     jump = float(np.max(np.abs(s.G - before)))
     assert jump > 0.02
-    assert s.snap is not None and twin.events and twin.events[-1] is s.snap
+    assert s.snap is not None and twin.snap_throughs and twin.snap_throughs[-1] is s.snap
     assert s.snap.jump == pytest.approx(jump)
     assert 'gravity=9.6' in s.snap.cause
 
@@ -126,7 +126,7 @@ def test_reconfigure_that_jumps_branches_records_a_snap_through():
 def test_small_reconfigure_is_no_snap_through():
     twin = Twin(load_scene(None, bias_stiffness=2e4))
     s = twin.reconfigure(bias_stiffness=2.2e4)
-    assert s.ok and s.snap is None and not twin.events
+    assert s.ok and s.snap is None and not twin.snap_throughs
 
 
 def test_stability_lost_names_the_fold():

@@ -133,7 +133,7 @@ def work_precision(repeats: int = 3, quick: bool = False) -> list[dict]:
     d = response.dynamic_system(twin.system)
     y0 = response.initial_state(twin, d)
     fo = FirstOrder(twin, u)
-    opts_scale = response._stroke_scale(twin, u, True, d)
+    opts_scale = response.stroke_scale(twin, u, True, d)
     n, N = d.n, d.N
     typical = np.concatenate([np.full(n, opts_scale), np.full(n, opts_scale * 2 * np.pi * 100),
                               np.full(4 * N, opts_scale),
@@ -238,7 +238,7 @@ def schemes_fixed_step(steps=(2e-5, 1e-5, 5e-6)) -> list[dict]:
     d = response.dynamic_system(twin.system)
     y0 = response.initial_state(twin, d)
     a = d.activation(u)
-    scale = response._stroke_scale(twin, u, True, d)
+    scale = response.stroke_scale(twin, u, True, d)
     ref = integrator.integrate(d, y0, t_out, u, INERTIAL, integrator.IntegratorOptions(
         first_step=1e-6, fixed_step=True, scheme='trapezoidal', stroke_scale=scale))[0]
     s_ref = ref.q[:, d.stroke_index]

@@ -110,6 +110,27 @@ class Amplifier:
     def t(self) -> float:
         return self._s.t
 
+    def copy(self) -> 'Amplifier':
+        """An independent amplifier in the same state (a State keeps its own)."""
+        new = Amplifier(self.spec, self.n)
+        new._s = self._s.copy()
+        return new
+
+    @property
+    def stuck(self) -> np.ndarray:
+        """(N,) bool: the channels whose output is frozen (``stuck`` faults)."""
+        return self._s.stuck.copy()
+
+    def settled(self, u: np.ndarray, t: float) -> 'Amplifier':
+        """A copy at rest at time t [s] on the set-point of command u (N,) [V] (quantised;
+        its stuck channels keep their output): the amplifier of a static solve, whose
+        delay and slew have played out."""
+        new = self.copy()
+        s = new._s
+        target = np.where(s.stuck, s.output, self.spec.quantise(np.asarray(u, float)))
+        s.t, s.output, s.setpoint, s.queue = float(t), target, target.copy(), []
+        return new
+
     @property
     def output(self) -> np.ndarray:
         """u_amp (N,) [V] at :attr:`t`."""

@@ -33,6 +33,7 @@ from .clock import Hold, held_voltage, initial_state
 from .command import Command, as_floats, as_values
 from .dynamics import INERTIAL, QUASI_STATIC, DynamicSystem, DynState, lumped_mass, state_terms
 from .errors import CommandError, PullInError, SceneError
+from .faults import Event
 from .modes import modes
 from .scene import KEY_BY_NAME, shown
 from .integrator import (BRANCH_LOST, MAX_STEPS, OK, PULL_IN, IntegratorOptions,
@@ -129,7 +130,7 @@ def check_times(t, n: int = 1) -> np.ndarray:
     return t
 
 
-def _check_dt(dt) -> float:
+def check_dt(dt) -> float:
     """advance()'s dt [s] as a float: one finite number > 0 (a list, text or a bool is a
     CommandError naming dt, not the times of simulate())."""
     if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, numbers.Real) or not (
@@ -148,7 +149,7 @@ def check_rtol(rtol, scene) -> float:
     return float(rtol)
 
 
-def _stroke_scale(twin, u: np.ndarray, is_voltage: bool, dsys: DynamicSystem) -> float:
+def stroke_scale(twin, u: np.ndarray, is_voltage: bool, dsys: DynamicSystem) -> float:
     """The stroke size rtol is relative to: the largest of the current stroke and the
     static stroke of the command (its settled answer), floored at STROKE_FLOOR L_ref."""
     st = twin.state
@@ -247,7 +248,7 @@ def run(twin, t_rel: np.ndarray, u: np.ndarray, is_voltage: bool, rtol: float, o
     y0 = replace(y0, dissipated=0.0, work=jump)
     if options is None:
         options = IntegratorOptions(rtol=rtol,
-                                    stroke_scale=_stroke_scale(twin, u, is_voltage, dsys))
+                                    stroke_scale=stroke_scale(twin, u, is_voltage, dsys))
     raw, final = integrate(dsys, y0, y0.t + t_rel, u, code, options, overshoot=overshoot,
                            memory=memory)
     return dsys, level, y0, raw, final, options
@@ -290,7 +291,8 @@ def _held(twin, voltage, activation, rtol) -> Hold | None:
 
 def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None = None):
     """One step of dt [s] with the command held (zero-order hold): (the new State (t = the
-    old t + dt), adopt). For a node's timer: one call per time_step. After a pull-in or a
+    old t + dt), adopt, the Events of the step (a pull-in)). A twin with hardware terms
+    steps through :func:`dea_twin.model.simulate.simulate` instead (Twin.advance). For a node's timer: one call per time_step. After a pull-in or a
     failed step ``adopt`` is False and the State is the current one with ok False
     (status and message say what happened). The twin is not changed, but for its clock.
 
@@ -303,7 +305,7 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
     goes on from that step's end (or, when its end is still inside the step, is
     interpolated in it at once). So a chain of calls takes the steps one ``simulate``
     over the same time would take."""
-    t_rel = np.array([_check_dt(dt)])
+    t_rel = np.array([check_dt(dt)])
     hold = _held(twin, voltage, activation, rtol)
     if hold is None:
         rtol = check_rtol(rtol, twin.scene)
@@ -333,7 +335,7 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
             state = state_of(twin, dsys, y, u, hold.command.is_voltage, 0, 0, 0.0,
                              f'{level} response, inside the last integrator step')
             hold.state = state
-            return state, True
+            return state, True, ()
         if ours:
             y0 = replace(hold.final, dissipated=0.0, work=0.0)
             if seg is not None:
@@ -372,8 +374,19 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
         # where the integrator is: past the call's end (overshoot) or at it
         hold.final = final if raw.segment is not None else (y if final is not None else None)
         hold.segment = raw.segment
-        return state, True
+        return state, True, ()
     hold.state = hold.final = hold.segment = None
+    return failed(twin, status, message), False, _pull_in_events(raw)
+
+
+def failed(twin, status: Status, message: str) -> State:
+    """twin.state flagged with a failed step's status and message (not adopted)."""
     st = twin.state
     return replace(st, result=replace(st.result, converged=False, status=status,
-                                      message=message)), False
+                                      message=message))
+
+
+def _pull_in_events(raw) -> tuple:
+    if raw.code != PULL_IN:
+        return ()
+    return (Event(float(raw.event_time), int(raw.event_taxel) + 1, 'pull_in'),)

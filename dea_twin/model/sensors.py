@@ -70,6 +70,20 @@ class Measured:
     stroke: np.ndarray
 
 
+def read_faults(capacitance: np.ndarray, stroke: np.ndarray, faults: FaultMasks
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """What a rig reads under ``faults``: the (T, N) capacitance and stroke (copies when a
+    fault acts): ``open`` reads capacitance 0, ``short`` NaN, ``sensor_dropout`` NaN for
+    both."""
+    if faults.any:
+        capacitance, stroke = capacitance.copy(), stroke.copy()
+        capacitance[:, faults.open] = 0.0
+        capacitance[:, faults.short] = np.nan
+        capacitance[:, faults.sensor_dropout] = np.nan
+        stroke[:, faults.sensor_dropout] = np.nan
+    return capacitance, stroke
+
+
 class Sensors:
     """The sensors of one twin: the random streams and the drift state, (N,) taxels."""
 
@@ -118,10 +132,7 @@ class Sensors:
         sm = s + sp.stroke_noise * self._rng_stroke.standard_normal(s.shape) if sp.stroke_noise \
             else s.copy()
         if faults is not None:
-            Cm[:, faults.open] = 0.0
-            Cm[:, faults.short] = np.nan
-            Cm[:, faults.sensor_dropout] = np.nan
-            sm[:, faults.sensor_dropout] = np.nan
+            Cm, sm = read_faults(Cm, sm, faults)
         if len(t):
             self._t = float(t[-1])
         return Measured(Cm, sm)

@@ -11,13 +11,17 @@ charges, currents, the energy terms and their residual).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .clock import held_voltage
 from .command import Command
 from .dynamics import DynamicSystem, DynState, outputs
+from .faults import Event
+from .hardware import Memory, dress, drive_of, measure_rows
+from .hardware_response import integrate_hardware, state_memory
+from .integrator import PULL_IN
 from .geometry import BLOCK, Q_GX, Q_GY, Q_TH
 from .response import check_rtol, check_times, run, state_of, status_of
 from .state import State
@@ -41,6 +45,14 @@ class Trajectory:
     damping takes energy that ``dissipated`` does not count (docs/DYNAMICS.md). ok:
     every requested time was reached without a pull-in or failure; otherwise the arrays stop at the last good output time and status /
     message / event_time say why and when.
+
+    The hardware around the array (MODEL.md 12, dea_twin/model/hardware.py):
+    amplifier_output (T, N) [V] u_amp (the command itself without an amplifier term);
+    measured_capacitance (T, N) [F] and measured_stroke (T, N) [m], what the sensors read
+    (the exact outputs when every sensor key is off; 0 / NaN under the faults);
+    events: the :class:`~dea_twin.model.faults.Event` s of the call in time order (every
+    fault as it appears, a breakdown, a pull-in). A fault or a breakdown is not a
+    failure: the response goes on (``ok`` stays True) with the taxel as it leaves it.
     """
 
     t: np.ndarray
@@ -73,6 +85,10 @@ class Trajectory:
     rejected: int = 0
     newton_iterations: int = 0
     wall_time: float = 0.0
+    amplifier_output: np.ndarray | None = field(default=None, repr=False)
+    measured_capacitance: np.ndarray | None = field(default=None, repr=False)
+    measured_stroke: np.ndarray | None = field(default=None, repr=False)
+    events: tuple[Event, ...] = ()
 
     @property
     def energy(self) -> dict[str, np.ndarray]:
@@ -86,7 +102,8 @@ def simulate(twin, t, voltage=None, activation=None, rtol: float | None = None
              ) -> tuple[Trajectory, State | None]:
     """The time response to a command held from the twin's current state:
     (Trajectory, the State at its last output time or None). The twin is not changed
-    (:meth:`Twin.simulate` adopts the State).
+    (:meth:`Twin.simulate` adopts the State), but for its sensors' stream (the measured
+    outputs are drawn from it).
 
     t: (T,) output times [s] after now, increasing, >= 0. Exactly one of voltage (N,)
     [V] or activation (N,) in [0, 1]. rtol: relative error target of the strokes per
@@ -97,6 +114,8 @@ def simulate(twin, t, voltage=None, activation=None, rtol: float | None = None
     t_rel = check_times(t, twin.system.n)
     rtol = check_rtol(rtol, twin.scene)
     cmd = Command.of(twin.scene, activation, voltage)
+    if twin.hardware.in_time:
+        return hardware_simulate(twin, t_rel, cmd, rtol)
     u, is_voltage = cmd.u, cmd.is_voltage
     dsys, level, y0, raw, final, opts = run(twin, t_rel, u, is_voltage, rtol)
     ok, status, message = status_of(raw, level, dsys)
@@ -106,6 +125,47 @@ def simulate(twin, t, voltage=None, activation=None, rtol: float | None = None
     if len(raw.t):
         new = state_of(twin, dsys, final, u, is_voltage, raw.steps, raw.newton_iterations,
                        raw.wall_time, message)
+    if twin.hardware.active:          # the sensors alone: the exact response, measured
+        traj, new = _measured(twin, traj, new, u)
+    return traj, new
+
+
+def _measured(twin, traj: Trajectory, new: State | None, drive: np.ndarray):
+    """The Trajectory with its measured outputs, and the State with its hardware (the
+    trajectory's last sample; the amplifier settled on the drive (N,) [V])."""
+    spec = twin.hardware
+    Cm, sm = measure_rows(spec, twin.sensors, traj.t, traj.capacitance, traj.stroke)
+    traj = replace(traj, measured_capacitance=Cm, measured_stroke=sm)
+    if new is not None:
+        mem = state_memory(twin)
+        mem = Memory(mem.amplifier.settled(drive, new.t), mem.broken, drive.copy())
+        new = dress(new, spec, twin.sensors, mem, drive, measured=(Cm[-1], sm[-1]))
+    return traj, new
+
+
+def hardware_simulate(twin, t_rel: np.ndarray, cmd: Command, rtol: float
+                      ) -> tuple[Trajectory, State | None]:
+    """:func:`simulate` of a scene whose hardware acts in time
+    (dea_twin/model/hardware_response.py): the amplifier's output drives the electrodes,
+    the faults and breakdowns are Events, the sensors measure every output."""
+    spec = twin.hardware
+    u, is_voltage = cmd.u, cmd.is_voltage
+    hw = integrate_hardware(twin, t_rel, u, is_voltage, rtol)
+    raw, dsys, level = hw.raw, hw.dsys, hw.level
+    ok, status, message = status_of(raw, level, dsys)
+    traj = trajectory(twin, dsys, raw, u, level, ok, status, message, hw.options,
+                      start_energy=hw.start_energy, hardware=hw)
+    Cm, sm = measure_rows(spec, twin.sensors, traj.t, traj.capacitance, traj.stroke, hw.broken)
+    traj = replace(traj, measured_capacitance=Cm, measured_stroke=sm)
+    new = None
+    if len(raw.t):
+        y = hw.final
+        drive = drive_of(hw.memory.amplifier.output,
+                         spec.masks(y.t, hw.memory.broken).unpowered)
+        new = state_of(twin, dsys, y, drive, is_voltage, raw.steps, raw.newton_iterations,
+                       raw.wall_time, message)
+        last = (Cm[-1], sm[-1]) if traj.t[-1] == y.t else None
+        new = dress(new, spec, twin.sensors, hw.memory, drive, measured=last)
     return traj, new
 
 
@@ -119,19 +179,33 @@ def _start_energy(twin, dsys: DynamicSystem, y0: DynState, level: str) -> float:
 
 
 def trajectory(twin, dsys: DynamicSystem, raw, u: np.ndarray, level: str, ok: bool,
-               status: Status, message: str, opts, start_energy: float = 0.0) -> Trajectory:
+               status: Status, message: str, opts, start_energy: float = 0.0,
+               hardware=None) -> Trajectory:
     """The Trajectory of raw integrator output (derived quantities per output time);
-    start_energy [J]: :func:`_start_energy` of the call (for the energy residual)."""
+    start_energy [J]: :func:`_start_energy` of the call (for the energy residual);
+    hardware: the :class:`~dea_twin.model.hardware_response.HardwareRun` of the call
+    (the drive per output time instead of the held u), or None."""
     K, N = len(raw.t), dsys.N
     q = raw.q
     base = np.arange(N) * BLOCK
     G = np.stack([q[:, base + Q_GX], q[:, base + Q_GY]], axis=-1)       # (K, N, 2)
     theta = q[:, base + Q_TH]
-    C, dC, v_de, a, pot = outputs(dsys, q, raw.v, raw.Q, raw.e, u)
     R = dsys.R
-    charge = np.where(R > 0, raw.Q, C * u)
+    if hardware is None:
+        C, dC, v_de, a, pot = outputs(dsys, q, raw.v, raw.Q, raw.e, u)
+        d, events = u, ((Event(float(raw.event_time), raw.event_taxel + 1, 'pull_in'),)
+                        if raw.code == PULL_IN else ())
+    else:
+        d, events = hardware.drive, tuple(hardware.events)
+        C, dC, v_de, a, pot = _outputs_driven(dsys, raw, d)
+    charge = np.where(R > 0, raw.Q, C * d)
     with np.errstate(divide='ignore', invalid='ignore'):
-        current = np.where(R > 0, (u - v_de) / np.where(R > 0, R, 1.0), u * dC)
+        current = np.where(R > 0, (d - v_de) / np.where(R > 0, R, 1.0), d * dC)
+    if hardware is not None:
+        imax = twin.hardware.amplifier.current_limit
+        if imax > 0:
+            current = np.where(R > 0, np.clip(current, -imax, imax), current)
+        current = np.where(R > 0, current, current + C * hardware.rate)
     kin = 0.5 * np.sum(dsys.mass * raw.v * raw.v, axis=1) if level == 'inertial' else np.zeros(K)
     stroke = q[:, Q_GY::BLOCK][:, :N] - twin.reference.reference_y
     return Trajectory(
@@ -143,4 +217,18 @@ def trajectory(twin, dsys: DynamicSystem, raw, u: np.ndarray, level: str, ok: bo
         event_time=None if ok else raw.event_time,
         event_taxel=raw.event_taxel + 1 if raw.event_taxel >= 0 else None, rtol=opts.rtol,
         stroke_scale=opts.stroke_scale, steps=raw.steps, rejected=raw.rejected,
-        newton_iterations=raw.newton_iterations, wall_time=raw.wall_time)
+        newton_iterations=raw.newton_iterations, wall_time=raw.wall_time,
+        amplifier_output=(np.broadcast_to(u, C.shape) if hardware is None
+                          else hardware.amplifier),
+        measured_capacitance=C, measured_stroke=stroke, events=events)
+
+
+def _outputs_driven(dsys: DynamicSystem, raw, drive: np.ndarray):
+    """outputs() of raw with the drive (K, N) [V] of each output time (one call when it is
+    the same at every output)."""
+    K = len(raw.t)
+    if K == 0 or np.all(drive == drive[0]):
+        return outputs(dsys, raw.q, raw.v, raw.Q, raw.e, drive[0] if K else np.zeros(dsys.N))
+    rows = [outputs(dsys, raw.q[k:k + 1], raw.v[k:k + 1], raw.Q[k:k + 1], raw.e[k:k + 1],
+                    drive[k]) for k in range(K)]
+    return tuple(np.concatenate([r[j] for r in rows]) for j in range(5))

@@ -15,7 +15,9 @@ from functools import cached_property
 
 import numpy as np
 
+from .faults import masks as fault_masks
 from .geometry import BLOCK, Q_GY, Geometry, Points
+from .sensors import read_faults
 from .sensing import capacitance
 from .trust_region import SolveResult
 from .validity import Validity, check as check_validity, wrap_angle
@@ -64,6 +66,13 @@ class State:
     # What the time stepper carries from one call to the next (pull-in crossing times
     # (N,) [s], the next step [s]); None for a static state.
     stepper_memory: tuple | None = field(default=None, repr=False, compare=False)
+    # The hardware around the array (MODEL.md 12; dea_twin/model/hardware.py): the
+    # amplifier output u_amp (N,) [V] at t (None: the command itself, an ideal source),
+    # and the measured (capacitance (N,) [F], stroke (N,) [m]) at t (None: the exact
+    # outputs, with the faults of the scene in force at t).
+    amplifier: np.ndarray | None = field(default=None, repr=False, compare=False)
+    measured: tuple | None = field(default=None, repr=False, compare=False)
+    hardware: object = field(default=None, repr=False, compare=False)   # hardware.Memory
 
     @cached_property
     def points(self) -> Points:
@@ -77,6 +86,41 @@ class State:
     @cached_property
     def capacitance(self) -> np.ndarray:
         return capacitance(self.geometry.scene, self.geometry.de_lengths(self.q, self.points))
+
+    @property
+    def amplifier_output(self) -> np.ndarray:
+        """(N,) [V] the amplifier output u_amp at t (MODEL.md 12): without an amplifier
+        term, the commanded voltage (its voltage, or V_full sqrt(a) of a static state)."""
+        if self.amplifier is not None:
+            return self.amplifier
+        if self.voltage is not None:
+            return np.asarray(self.voltage, dtype=float)
+        return self.geometry.scene.full_activation_voltage * np.sqrt(self.activation)
+
+    @property
+    def measured_capacitance(self) -> np.ndarray:
+        """(N,) [F] the capacitance the sensors read at t (MODEL.md 12): the exact one
+        when every sensor key is off; 0 for an ``open`` taxel, NaN for a ``short`` or
+        ``sensor_dropout`` one."""
+        if self.measured is not None:
+            return self.measured[0]
+        return self._exact_measured()[0]
+
+    @property
+    def measured_stroke(self) -> np.ndarray:
+        """(N,) [m] the stroke the sensors read at t: the exact one when every sensor key
+        is off; NaN under ``sensor_dropout``."""
+        if self.measured is not None:
+            return self.measured[1]
+        return self._exact_measured()[1]
+
+    def _exact_measured(self) -> tuple[np.ndarray, np.ndarray]:
+        scene = self.geometry.scene
+        if not scene.faults:
+            return self.capacitance, self.stroke
+        m = fault_masks(scene.faults, scene.n, self.t)
+        C, s = read_faults(self.capacitance[None], self.stroke[None], m)
+        return C[0], s[0]
 
     @property
     def G(self) -> np.ndarray:

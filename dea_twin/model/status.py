@@ -17,7 +17,8 @@ that the Python side compares with the members as they are. Who uses which:
   SOFTENED_AWAY (the caller raises PullInError);
 * the time stepper: INTEGRATED (the march reached its last output), PULL_IN, STEP_FAILED,
   FOLD (the quasi-static branch ended: its tangent is no longer positive definite) and
-  MAX_STEPS (the step limit). A trajectory reports MAX_STEPS as STEP_FAILED, with
+  MAX_STEPS (the step limit); BREAKDOWN, an event that ends one integration where a DE
+  breaks down (the hardware's response goes on, dea_twin/model/hardware_response.py). A trajectory reports MAX_STEPS as STEP_FAILED, with
   MAX_STEPS' message: the status recorded for a step limit has always been 9.
 """
 
@@ -43,6 +44,7 @@ class Status(IntEnum):
     STEP_FAILED = 9          # the time integrator could not take a step to tolerance
     INTEGRATED = 10          # a state in time, integrated to tolerance (not an equilibrium)
     MAX_STEPS = 11           # the time integrator's step limit came before the last output
+    BREAKDOWN = 12           # an event, not a failure: a DE's field reached E_b (MODEL.md 11)
 
 
 MESSAGES: dict[Status, str] = {
@@ -62,6 +64,8 @@ MESSAGES: dict[Status, str] = {
     Status.STEP_FAILED: 'time step failed: no step meets the error target',
     Status.INTEGRATED: 'a state in time, integrated to tolerance: not a static equilibrium',
     Status.MAX_STEPS: 'step limit reached before the last output time',
+    Status.BREAKDOWN: "a DE's field reached the breakdown field: an event (the taxel is "
+                      'shorted from then on), not a failure',
 }
 
 # A solve that failed (as opposed to one unverified by design, APPROXIMATE).

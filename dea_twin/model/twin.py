@@ -37,7 +37,11 @@ from .errors import EquilibriumError, SceneError
 from .geometry import BLOCK, Q_GY, Geometry
 from .linearize import linearize
 from .modes import Modes, modes
-from .response import advance
+from .faults import Event
+from .hardware import HardwareSpec, dress, fault_events, initial_memory, new_sensors, static_drive
+from .hardware_response import state_memory
+from .response import advance, check_dt, failed
+from .sensors import Sensors
 from .scene import Scene, shown
 from .simulate import Trajectory, simulate
 from .state import SnapThrough, State, new_state
@@ -70,10 +74,16 @@ class Twin:
             raise SceneError(f'Twin max_step={shown(max_step)} must be a finite number > 0 '
                              '(the initial trust radius, in units of l_DE0)')
         self.solver = StaticSolver()
+        self.sensors: Sensors | None = None   # the sensors' stream (a scene with hardware)
+        self._events: list[Event] = []
+        self.snap_throughs: list[SnapThrough] = []   # every snap-through, oldest first
         self._set_scene(scene, max_step)
         self.reference = self._reference(None)
         self.state = self.reference
-        self.events: list[SnapThrough] = []   # every snap-through, oldest first
+        if self.hardware.active:
+            self.state = dress(self.reference, self.hardware, self.sensors,
+                               initial_memory(self.hardware), np.zeros(scene.n))
+            self._events.extend(fault_events(self.hardware, set(), 0.0))
 
     def _set_scene(self, scene: Scene, max_step: float) -> None:
         """The physics, options, move yardsticks (:func:`branch.move_scale`) and clock
@@ -82,6 +92,17 @@ class Twin:
         self.options = SolveOptions.of(scene, max_step)
         self._move_scale = branch.move_scale(self.system)
         self.clock = Clock(self.system)
+        self.hardware = HardwareSpec.of(scene)
+        if self.hardware.active:
+            self.sensors = new_sensors(self.hardware, self.sensors)
+
+    @property
+    def events(self) -> tuple[Event, ...]:
+        """Every :class:`~dea_twin.model.faults.Event` since the twin was built, in time
+        order (MODEL.md 12): the faults in force when it was built (at t = 0), each fault as
+        it appears (in a time response, or added live by :meth:`reconfigure`, at its
+        time), every breakdown and pull-in. The snap-throughs are ``snap_throughs``."""
+        return tuple(self._events)
 
     @property
     def scene(self) -> Scene:
@@ -118,11 +139,33 @@ class Twin:
         a failed solve names the fold where the branch ends (status FOLD).
         """
         a, v = activation if isinstance(activation, Command) else (activation, voltage)
+        if self.hardware.active:
+            return self._follow_hardware(a, v)
         new, snap, adopt = branch.follow(self.solve, self.state, self.reference, a, v,
                                          self._move_scale, self.scene.full_activation_voltage)
         if adopt:
             self._take(new, snap)
         return new
+
+    def _follow_hardware(self, a: np.ndarray, v: np.ndarray | None) -> State:
+        """:meth:`follow` through the hardware (dea_twin/model/hardware.py): the settled
+        amplifier output on the command, 0 V on an open or shorted taxel, a stuck
+        channel's own output; the State carries its amplifier and measured outputs."""
+        a_eff, v_eff, memory, drive = self._static_drive(a, v)
+        new, snap, adopt = branch.follow(self.solve, self.state, self.reference, a_eff, v_eff,
+                                         self._move_scale, self.scene.full_activation_voltage)
+        if adopt:
+            new = self._take(dress(new, self.hardware, self.sensors, memory, drive), snap)
+        return new
+
+    def _static_drive(self, a: np.ndarray, v: np.ndarray | None, state: State | None = None):
+        """(activations (N,), voltages (N,) or None, Memory, drive (N,) [V]) a static solve
+        of the command (a, v) sees at the time of ``state`` (default the twin's)."""
+        state = state or self.state
+        Vf = self.scene.full_activation_voltage
+        u = np.asarray(v, dtype=float) if v is not None else Vf * np.sqrt(a)
+        drive, memory = static_drive(self.hardware, state_memory(self), u, state.t)
+        return (drive / Vf) ** 2, (drive if v is not None else None), memory, drive
 
     def _adopt(self, new: State, cause: Callable[[], str], path) -> State:
         """Make the verified ``new`` (reached along ``path``) the current state, recording a
@@ -132,7 +175,7 @@ class Twin:
 
     def _take(self, state: State, snap: SnapThrough | None) -> State:
         if snap is not None:
-            self.events.append(snap)
+            self.snap_throughs.append(snap)
         self.state = state
         return state
 
@@ -175,6 +218,11 @@ class Twin:
         """Back to the reference state (c): at rest, relaxed, uncharged, at the current
         simulated time (a clock never runs back). Returns the new state."""
         self.state = replace(self.reference, t=self.state.t)
+        if self.hardware.active:
+            _, memory = static_drive(self.hardware, state_memory(self), np.zeros(self.scene.n),
+                                     self.state.t)
+            self.state = dress(self.state, self.hardware, self.sensors, memory,
+                               np.zeros(self.scene.n))
         return self.state
 
     # -- configuration (the reference: dea_twin/model/coldstart.py) -------------------
@@ -194,7 +242,9 @@ class Twin:
         """
         scene = self.scene.replace(**overrides)
         old = (self.system, self.options, self.reference, self.state, self._move_scale,
-               self.clock)
+               self.clock, self.hardware, self.sensors)
+        old_faults = self.hardware.in_force(self.state.t) if self.hardware.active else set()
+        old_command = getattr(self.state.hardware, 'command', None)
         old_scene, old_state = self.scene, self.state
         same = scene.n == old_scene.n
         try:
@@ -204,11 +254,19 @@ class Twin:
                     self.reference = self._reference(old[2].q)
                 except EquilibriumError:
                     self.reference = self._reference(None)
-                a, v = (self.command(voltage=old_state.voltage) if old_state.voltage is not None
-                        else self.command(activation=old_state.activation))
+                if old_command is not None:      # the command, not the drive solved for
+                    a, v = (self.command(voltage=old_command) if old_state.voltage is not None
+                            else self.command(activation=(old_command / old_scene
+                                                          .full_activation_voltage) ** 2))
+                else:
+                    a, v = (self.command(voltage=old_state.voltage)
+                            if old_state.voltage is not None
+                            else self.command(activation=old_state.activation))
             else:
                 self.reference = self._reference(None)
                 a, v = np.zeros(scene.n), None
+            if self.hardware.active:
+                a, v, memory, drive = self._static_drive(a, v, old_state if same else None)
             new = self.reference
             if np.any(a):
                 # Followed from the current state, so the path matters (hysteresis).
@@ -229,11 +287,15 @@ class Twin:
                 self.state = new
         except Exception:
             (self.system, self.options, self.reference, self.state, self._move_scale,
-             self.clock) = old
+             self.clock, self.hardware, self.sensors) = old
             raise
         if self.state.t != old_state.t:
             # The re-solved equilibrium, at rest, at the current simulated time.
             self.state = replace(self.state, t=old_state.t)
+        if self.hardware.active:
+            self.state = dress(replace(self.state, charge=None), self.hardware, self.sensors,
+                               memory, drive)
+            self._events.extend(fault_events(self.hardware, old_faults, self.state.t))
         return self.state
 
     # -- the time response (MODEL.md 10; dea_twin/model/response.py) -------------------
@@ -245,6 +307,7 @@ class Twin:
         traj, last = simulate(self, t, voltage=voltage, activation=activation, rtol=rtol)
         if last is not None:
             self.state = last
+        self._events.extend(traj.events)
         return traj
 
     def advance(self, dt: float, voltage=None, activation=None, rtol: float | None = None
@@ -252,9 +315,20 @@ class Twin:
         """Advance by dt [s] with the command held (zero-order hold); returns the new State.
         What a chain of calls carries (the held command, where the integrator is) is
         the twin's ``clock``."""
-        state, adopt = advance(self, dt, voltage=voltage, activation=activation, rtol=rtol)
+        if self.hardware.active:       # through the hardware: one output of simulate()
+            traj, state = simulate(self, np.array([check_dt(dt)]), voltage=voltage,
+                                   activation=activation, rtol=rtol)
+            self._events.extend(traj.events)
+            if traj.ok and state is not None:
+                self.state = state
+                return state
+            return failed(self, traj.status, traj.message)
+        state, adopt, events = advance(self, dt, voltage=voltage, activation=activation,
+                                       rtol=rtol)
         if adopt:
             self.state = state
+        if events:
+            self._events.extend(events)
         return state
 
     def modes(self, count: int | None = None) -> Modes:

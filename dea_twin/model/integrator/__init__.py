@@ -24,7 +24,9 @@ loop (docs/STRUCTURE.md, "The stepper"):
 :mod:`.controller`
     the step-size controller (one function for accept and reject), the smallest step;
 :mod:`.events`
-    the events that end an integration inside a step (pull-in; where section 12's go);
+    the events that end an integration inside a step (pull-in, breakdown);
+:mod:`.inputs`
+    the hardware's terms inside a step (MODEL.md 12): the input's ramp, the current limit;
 :mod:`.dense`
     dense output: the quintic Hermite state inside a step, :class:`Segment`;
 :mod:`.records`
@@ -39,12 +41,12 @@ loop (docs/STRUCTURE.md, "The stepper"):
 from ..dynamics import INERTIAL, QUASI_STATIC, DynState
 from .controller import STEP_HOLD
 from .dense import Segment, segment_state
-from .driver import (NEWTON_FLOOR, NEWTON_SHARE, IntegratorOptions, RawTrajectory,
+from .driver import (NEWTON_FLOOR, NEWTON_SHARE, Inputs, IntegratorOptions, RawTrajectory,
                      StepperMemory, integrate)
-from .records import BRANCH_LOST, MAX_STEPS, OK, PULL_IN, STEP_FAILED
+from .records import BREAKDOWN, BRANCH_LOST, MAX_STEPS, OK, PULL_IN, STEP_FAILED
 from .tableaus import SCHEMES, TABLEAUS, Tableau
 
-__all__ = ['BRANCH_LOST', 'DynState', 'INERTIAL', 'IntegratorOptions', 'MAX_STEPS',
+__all__ = ['BREAKDOWN', 'BRANCH_LOST', 'Inputs', 'DynState', 'INERTIAL', 'IntegratorOptions', 'MAX_STEPS',
            'NEWTON_FLOOR', 'NEWTON_SHARE', 'OK', 'PULL_IN', 'QUASI_STATIC', 'RawTrajectory',
            'SCHEMES', 'STEP_FAILED', 'STEP_HOLD', 'Segment', 'StepperMemory', 'TABLEAUS',
            'Tableau', 'integrate', 'segment_state']

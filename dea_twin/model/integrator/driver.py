@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -19,7 +20,7 @@ from ..geometry import BANDWIDTH
 from ..status import Status
 from .dense import Segment
 from .march import compiled_integrate
-from .records import (M_RATES, N_STATS, OK, PULL_IN, S_FACTORISATIONS, S_H, S_NEWTON, S_OUTPUTS,
+from .records import (BREAKDOWN, M_RATES, N_STATS, OK, PULL_IN, S_FACTORISATIONS, S_H, S_NEWTON, S_OUTPUTS,
                       S_REJECTED, S_STEPS, S_T_END, S_T_EVENT, S_T_START, S_TAXEL, Memory,
                       Outputs, StateArrays, Task)
 from .tableaus import SCHEMES, TABLEAUS
@@ -65,6 +66,35 @@ class IntegratorOptions:
             raise ValueError(f'scheme {self.scheme!r} must be one of {SCHEMES}')
         if self.scheme == 'trapezoidal' and not self.fixed_step:
             raise ValueError("scheme 'trapezoidal' has no error estimate: fixed_step only")
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """The hardware's terms of one call (MODEL.md 12; :mod:`.inputs`): the input
+    u(t) = u + du (t - t_u) (du (N,) [V/s], t_u [s]; ramp False: u held), the electrode
+    current limit [A] (inf: none), and the breakdown event's threshold eps_i E_b (N,)
+    [C/m^2] (inf: not checked)."""
+
+    du: np.ndarray
+    t_u: float
+    current_limit: float
+    breakdown: np.ndarray
+    ramp: bool
+    checks_breakdown: bool
+
+    @classmethod
+    def of(cls, du: np.ndarray, t_u: float, current_limit: float, breakdown: np.ndarray
+           ) -> 'Inputs':
+        du = np.ascontiguousarray(du, dtype=float)
+        eb = np.ascontiguousarray(breakdown, dtype=float)
+        return cls(du, float(t_u), float(current_limit), eb, bool(np.any(du != 0.0)),
+                   bool(np.any(np.isfinite(eb))))
+
+    @staticmethod
+    @lru_cache(maxsize=16)
+    def off(N: int) -> 'Inputs':
+        """Every term off (one record per N, shared: never written)."""
+        return Inputs.of(np.zeros(N), 0.0, math.inf, np.full(N, math.inf))
 
 
 @dataclass
@@ -116,7 +146,8 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
               level: int, options: IntegratorOptions,
               charge_tol: np.ndarray | None = None,
               overshoot: bool = False,
-              memory: 'StepperMemory | None' = None) -> tuple[RawTrajectory, DynState]:
+              memory: 'StepperMemory | None' = None,
+              inputs: 'Inputs | None' = None) -> tuple[RawTrajectory, DynState]:
     """Integrate from y0 to the output times t_out (T,) [s, absolute, increasing, > y0.t]
     with the electrode voltages u (N,) [V] held; returns the outputs and the final state
     (at t_out[-1], or at the last good step before a pull-in / failure). charge_tol (N,)
@@ -126,11 +157,14 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
     final state is that step's end (its time final.t >= t_out[-1]) and raw.segment
     holds the step (:class:`Segment`, callable at times inside it). memory: the
     :class:`StepperMemory` of the previous call of a chain (updated in place; with the
-    previous call's segment it continues that call's steps exactly)."""
+    previous call's segment it continues that call's steps exactly). inputs: the
+    hardware's terms of the call (:class:`Inputs`: the input's ramp, the current limit,
+    the breakdown event; None: off); with a breakdown (code BREAKDOWN, an event) the
+    outputs stop at it and the final state is the last output's."""
     t_out = np.ascontiguousarray(t_out, dtype=float)
     if t_out[0] <= y0.t:          # an output at the start: the initial state itself
-        rest, final = (integrate(dsys, y0, t_out[1:], u, level, options) if len(t_out) > 1
-                       else (None, y0))
+        rest, final = (integrate(dsys, y0, t_out[1:], u, level, options, inputs=inputs)
+                       if len(t_out) > 1 else (None, y0))
         first = RawTrajectory(t=t_out[:1].copy(), q=y0.q[None].copy(), v=y0.v[None].copy(),
                               e=np.asarray(y0.e, float).reshape(1, dsys.N, 4).copy(),
                               Q=y0.Q[None].copy(), dissipated=np.array([y0.dissipated]),
@@ -171,6 +205,7 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
     newton_tol = o.newton_tol or max(NEWTON_SHARE * tol_s / dsys.scaling.length, NEWTON_FLOOR)
     h0 = o.first_step or y0.h or 1e-5
     overshoot = bool(overshoot) and level == INERTIAL and not o.fixed_step
+    hw = inputs if inputs is not None else Inputs.off(N)
     task = Task(u=np.ascontiguousarray(u, dtype=float), level=int(level), tol_s=float(tol_s),
                 tol_Q=np.ascontiguousarray(tol_Q, dtype=float), newton_tol=float(newton_tol),
                 max_newton=int(o.max_newton), max_steps=int(o.max_steps),
@@ -178,7 +213,8 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
                 fixed=bool(o.fixed_step), overshoot=overshoot,
                 gde=np.ascontiguousarray(s.de_relaxation_strength, dtype=float),
                 taude=np.ascontiguousarray(s.de_relaxation_time, dtype=float),
-                werr=dsys.error_weights)
+                werr=dsys.error_weights, du=hw.du, t_u=float(hw.t_u), ramp=hw.ramp,
+                imax=float(hw.current_limit), eb=hw.breakdown, breakdown=hw.checks_breakdown)
     out = Outputs(t=t_out, q=np.empty((T, n)), v=np.empty((T, n)), e=np.empty((T, N, 4)),
                   Q=np.empty((T, N)), E=np.empty((T, 2)), stats=np.zeros(N_STATS),
                   seg=np.zeros((2, 3 * n + 15 * N)) if overshoot else np.zeros((2, 1)))
@@ -199,7 +235,8 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
                         Q=out.Q[:K], dissipated=out.E[:K, 0], work=out.E[:K, 1],
                         code=Status(int(code)),
                         event_time=float(stats[S_T_EVENT]) if code != OK else float('nan'),
-                        event_taxel=int(stats[S_TAXEL]) if code == PULL_IN else -1,
+                        event_taxel=(int(stats[S_TAXEL]) if code in (PULL_IN, BREAKDOWN)
+                                     else -1),
                         steps=int(stats[S_STEPS]), rejected=int(stats[S_REJECTED]),
                         newton_iterations=int(stats[S_NEWTON]), wall_time=wall,
                         factorisations=int(stats[S_FACTORISATIONS]))

@@ -9,6 +9,12 @@ relaxation modulus of the standard linear solid: the instantaneous stiffness
 share decays with tau. The event function is evaluated at the step's stages in time
 order, and its zero located by linear interpolation between the last two.
 
+**Breakdown** (MODEL.md 11 in time, task.breakdown): taxel i breaks down at the first
+time its DE's field E_i = v_i / z_i reaches E_b, in the form eps E_i >= eps E_b
+(w.Yf, :func:`~.inputs.stage_field`, against task.eb) at the stages in time order, its
+crossing located by linear interpolation as the pull-in's. It is not a failure: the
+caller shorts the taxel from that time and goes on (dea_twin/model/hardware_response.py).
+
 **Adding an event** (MODEL.md 12: a fault, a dielectric breakdown): write its event
 function beside :func:`pull_in` (its memory from step to step as arrays of the
 :class:`~.records.Work` record, set at the start by a function like
@@ -22,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import jit_inline
-from .records import OK, PULL_IN
+from .records import BREAKDOWN, OK, PULL_IN
 
 
 @jit_inline
@@ -82,11 +88,44 @@ def pull_in(t, hh, crossed, task, P, tab, w):
 
 
 @jit_inline
+def breakdown(t, hh, task, tab, w):
+    """The first breakdown in the accepted step [t, t + hh]: (taxel, time) ((-1, t + hh):
+    none); at the step's start already (a field at E_b when the call starts): time t."""
+    S = tab.c.shape[0]
+    eb = task.eb
+    event = -1
+    t_event = t + hh
+    for i in range(eb.shape[0]):
+        fp = w.Yf[0, i]
+        if fp >= eb[i]:
+            if t < t_event:
+                t_event = t
+                event = i
+            continue
+        tp = t
+        for m in range(1, S):
+            sj = tab.time_order[m]
+            ts = t + tab.c[sj] * hh
+            f = w.Yf[sj, i]
+            if f >= eb[i]:
+                te = tp + (eb[i] - fp) / (f - fp) * (ts - tp)
+                if te < t_event:
+                    t_event = te
+                    event = i
+                break
+            tp, fp = ts, f
+    return event, t_event
+
+
+@jit_inline
 def first_event(t, hh, crossed, task, P, tab, w):
     """The earliest event in the accepted step [t, t + hh]: (code, index, time); code OK
-    (index -1, time t + hh) when none. Pull-in is the only event today; the fault and
-    breakdown events of MODEL.md 12 join here (see the module docstring)."""
+    (index -1, time t + hh) when none: a pull-in, or (task.breakdown) a breakdown."""
     taxel, t_event = pull_in(t, hh, crossed, task, P, tab, w)
+    if task.breakdown:
+        broken, t_broken = breakdown(t, hh, task, tab, w)
+        if broken >= 0 and (taxel < 0 or t_broken < t_event):
+            return BREAKDOWN, broken, t_broken
     if taxel >= 0:
         return PULL_IN, taxel, t_event
     return OK, taxel, t_event

@@ -10,12 +10,15 @@ it. The records are described in :mod:`.records`.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..dynamics_kernels import powers, rates, second_rates, work_power
 from ..jit import jit, jit_borrowed, jit_inline
 from .controller import STAGE_FAILURE_SHRINK, min_step, propose, step_length
 from .dense import keep_segment, write_outputs
 from .error import local_error
 from .events import first_event, start_pull_in
+from .inputs import input_second_rates, limit_rates, stage_field, stage_input
 from .records import (BRANCH_LOST, M_C, M_ETA, M_FACTOR, M_RATES, M_REJECTED, MAX_STEPS, OK,
                       S_FACTORISATIONS, S_FAILED_STAGES, S_H, S_NEWTON, S_OUTPUTS, S_REJECTED,
                       S_STEPS, S_T_EVENT, S_TAXEL, STEP_FAILED, new_work)
@@ -38,8 +41,14 @@ def start(y, t, task, P, mem, w):
         for k in range(4):
             w.Ye[0, i, k] = y.e[i, k]
         w.YQ[0, i] = y.Q[i]
-    rates(y.q, y.v, y.e, y.Q, task.u, level, P, w.Fv[0], w.Fe[0], w.FQ[0], w.L, w.UX, w.UY,
+    stage_input(task, t, w.us)
+    rates(y.q, y.v, y.e, y.Q, w.us, level, P, w.Fv[0], w.Fe[0], w.FQ[0], w.L, w.UX, w.UY,
           w.UT, w.C, w.vde, w.Ya[0], w.kw, w.l0w, w.et, w.g, mem.bT, w.Ws, w.sc)
+    hardware = task.ramp or task.imax < np.inf
+    if task.imax < np.inf:
+        limit_rates(task, P, w.FQ[0])
+    if task.breakdown:
+        stage_field(w.vde, w.C, P, w.Yf[0])
     w.Pw[0] = powers(y.v, y.e, w.L, w.UX, w.UY, w.UT, w.Ya[0], level, P, w.DV[0], w.Ws)
     if mem.flags[M_RATES] > 0.0:
         o = 3 * n
@@ -55,6 +64,8 @@ def start(y, t, task, P, mem, w):
     elif level == 0:
         second_rates(y.v, w.Fe[0], y.Q, w.FQ[0], w.L, w.UX, w.UY, w.UT, w.C, P, w.Wq, w.Se[0],
                      w.SQ[0])
+        if hardware:
+            input_second_rates(task, P, w.FQ[0], w.SQ[0])
     w.Wp[0] = work_power(y.v, y.Q, w.FQ[0], w.L, w.UX, w.UY, w.UT, w.C, level, P, w.DV[0],
                          w.Ws)
     start_pull_in(t, y.crossed, task, P, w)
@@ -94,6 +105,7 @@ def advance(y, hh, dE, dW, level, w):
         w.FQ[0, i] = w.FQ[sl, i]
         w.Ya[0, i] = w.Ya[sl, i]
         w.DV[0, i] = w.DV[sl, i]
+        w.Yf[0, i] = w.Yf[sl, i]
     w.Pw[0] = w.Pw[sl]
     w.Wp[0] = w.Wp[sl]
 
@@ -129,7 +141,7 @@ def march(y, t, h, task, P, tab, out, mem, w):
             w.factor[0] = 0
             w.eta[0] = 1.0
             c_factor = c
-        st, its, nf = stages(y, hh, c, task, P, tab, mem, w)
+        st, its, nf = stages(y, t, hh, c, task, P, tab, mem, w)
         newton += its
         factorisations += nf
         if st != CONVERGED:
@@ -163,6 +175,8 @@ def march(y, t, h, task, P, tab, out, mem, w):
         if level == 0:
             second_rates(w.Yv[sl], w.Fe[sl], w.YQ[sl], w.FQ[sl], w.L, w.UX, w.UY, w.UT, w.C, P,
                          w.Wq, w.Se[1], w.SQ[1])
+            if task.ramp or task.imax < np.inf:
+                input_second_rates(task, P, w.FQ[sl], w.SQ[1])
         k_out = write_outputs(k_out, t, hh, t_event, dE, dW, y, level, out, w)
         if task.overshoot and k_out == T:
             keep_segment(t, t_new, out, w)

@@ -40,6 +40,7 @@ STEP_FAILED = Status.STEP_FAILED.value  # no step above the smallest meets the t
 BRANCH_LOST = Status.FOLD.value         # quasi-static: the stage tangent is not positive
 #                                         definite (the static branch ends at a fold)
 MAX_STEPS = Status.MAX_STEPS.value      # the attempts ran out before the last output
+BREAKDOWN = Status.BREAKDOWN.value      # an event: a DE's field reached E_b (.events)
 # Slots of Outputs.stats.
 N_STATS = 11
 (S_STEPS, S_REJECTED, S_NEWTON, S_FAILED_STAGES, S_H, S_T_EVENT, S_TAXEL, S_OUTPUTS,
@@ -75,6 +76,13 @@ class Task(NamedTuple):
     gde: np.ndarray         # (N,) the DE branches' strengths g (pull-in rule)
     taude: np.ndarray       # (N,) [s] their relaxation times
     werr: np.ndarray        # (n,) [1, m/rad] error weights of q
+    # the hardware of MODEL.md 12 (:mod:`.inputs`); off: ramp False, imax inf, breakdown False
+    du: np.ndarray          # (N,) [V/s] the input's rate: u(t) = u + du (t - t_u)
+    t_u: float              # [s] the time u holds at
+    ramp: bool              # du is used (else u is held)
+    imax: float             # [A] the electrode current limit (inf: none)
+    eb: np.ndarray          # (N,) [C/m^2] eps_i E_b: the breakdown event's threshold (inf: off)
+    breakdown: bool         # the breakdown event is checked
 
 
 class Outputs(NamedTuple):
@@ -148,6 +156,8 @@ class Work(NamedTuple):
     ends: np.ndarray        # (2, 3 n + 15 N) the step's ends, packed (dense.pack_end)
     factor: np.ndarray      # (1,) int64 1: (bT, dinv) hold the factor of the tangent at c
     eta: np.ndarray         # (1,) the Newton contraction eta = rate / (1 - rate)
+    us: np.ndarray          # (N,) [V] the input u at the stage being solved (:mod:`.inputs`)
+    Yf: np.ndarray          # (S, N) [C/m^2] eps E of each DE at each stage (breakdown)
 
 
 @jit_inline
@@ -164,4 +174,4 @@ def new_work(n, N, S):
                 np.empty(N), np.empty(N), np.empty(N), np.zeros(n), np.empty((N, 5)),
                 np.empty((N, 5)), np.empty(5, np.int64), np.empty(5), kernels.local_scratch(),
                 np.zeros((2, N, 4)), np.zeros((2, N)), np.empty((2, 3 * n + 15 * N)),
-                np.zeros(1, np.int64), np.ones(1))
+                np.zeros(1, np.int64), np.ones(1), np.empty(N), np.zeros((S, N)))

@@ -35,6 +35,7 @@ from ..jit import jit_borrowed, jit_inline
 from ..kernels import SCRATCH_L
 from ..linalg import back_solve, cho_solve, cholesky_scaled
 from ..status import Status
+from .inputs import limit_current, stage_field, stage_input
 
 # Codes of a stage solve, members of the model's status table (plain ints for numba).
 CONVERGED = Status.CONVERGED.value
@@ -81,7 +82,10 @@ def solve_stage(si, c, task, P, mem, w):
     psq, psv, pse, psQ = w.psq, w.psv, w.pse, w.psQ
     L, UX, UY, UT, C, vde, g, z, sc = w.L, w.UX, w.UY, w.UT, w.C, w.vde, w.g, w.z, w.sc
     bT, dinv, factor, eta = mem.bT, mem.dinv, w.factor, w.eta
-    u, level, newton_tol, max_newton = task.u, task.level, task.newton_tol, task.max_newton
+    # the stage's input u (w.us, :func:`.inputs.stage_input`: the held u, or the piece's
+    # ramp at the stage's time)
+    u, level, newton_tol, max_newton = w.us, task.level, task.newton_tol, task.max_newton
+    limited = task.imax < np.inf
     mass, cd, alpha, s, e_ref = P.mass, P.damping, P.alpha, P.s, P.e_ref
     N = P.r.shape[0]
     n = q.shape[0]
@@ -96,6 +100,8 @@ def solve_stage(si, c, task, P, mem, w):
         new = factor[0] == 0
         segments(q, P, L, UX, UY, UT, sc)
         electrodes(L, u, psQ, c, P, C, Q, vde)
+        if limited:
+            limit_current(psQ, c, task, P, C, Q, vde)
         fold(L, vde, pse, c, P, w.kw, w.l0w, e, a)
         V = kernels._evaluate(q, w.kw, w.l0w, P.r, P.H, P.kF, P.HF, P.gg, P.clamp, P.has_frame,
                               P.has_gravity, 2 if new else 1, g, bT, sc)
@@ -160,6 +166,8 @@ def solve_stage(si, c, task, P, mem, w):
             # The stage's other variables at the final q (explicit in q).
             segments(q, P, L, UX, UY, UT, sc)
             electrodes(L, u, psQ, c, P, C, Q, vde)
+            if limited:
+                limit_current(psQ, c, task, P, C, Q, vde)
             fold(L, vde, pse, c, P, w.kw, w.l0w, e, a)
             if level == 0:
                 for j in range(n):
@@ -197,9 +205,10 @@ def guess(si, hh, y, level, tab, w):
 
 
 @jit_inline
-def stages(y, hh, c, task, P, tab, mem, w):
-    """The implicit stages 1..S-1 of the step of length hh [s] from the state y, c = gamma
-    hh: each one's known part psi, guess, solve, rates (w.Fv, w.Fe, w.FQ) and powers
+def stages(y, t, hh, c, task, P, tab, mem, w):
+    """The implicit stages 1..S-1 of the step of length hh [s] from the state y at t [s],
+    c = gamma hh: each one's input (:func:`.inputs.stage_input`), known part psi, guess,
+    solve, rates (w.Fv, w.Fe, w.FQ) and powers
     (w.Pw, w.Wp, w.DV). Returns (code of the first stage that failed, else CONVERGED;
     Newton iterations; factorisations)."""
     S = tab.c.shape[0]
@@ -222,6 +231,7 @@ def stages(y, hh, c, task, P, tab, mem, w):
         add_stage_rates(tab.A[si], si, hh, True, w.Yv, w.Fv, w.Fe, w.FQ, w.psq, w.psv, w.pse,
                         w.psQ)
         guess(si, hh, y, level, tab, w)
+        stage_input(task, t + tab.c[si] * hh, w.us)
         st, its, nf = solve_stage(si, c, task, P, mem, w)
         newton += its
         fresh += nf
@@ -237,6 +247,8 @@ def stages(y, hh, c, task, P, tab, mem, w):
                           w.DV[si], w.Ws)
         w.Wp[si] = work_power(w.Yv[si], w.YQ[si], w.FQ[si], w.L, w.UX, w.UY, w.UT, w.C, level,
                               P, w.DV[si], w.Ws)
+        if task.breakdown:
+            stage_field(w.vde, w.C, P, w.Yf[si])
     return st, newton, fresh
 
 
