@@ -46,6 +46,7 @@ figures: $(WARM)
 	  $(PY) -m dea_twin.cli sweep $$s config/three_taxel.yaml -o docs/figures || exit 1; done
 	$(PY) -m dea_twin.bench.hard_cases -o docs
 	$(PY) -m dea_twin.bench.findings -o docs
+	$(PY) -m dea_twin.bench.hardware_figure -o docs
 	$(PY) -m dea_twin.scene_doc -o docs/SCENES.md
 
 freeze: $(STAMP)

@@ -33,11 +33,17 @@ def add_parser(p: argparse.ArgumentParser) -> None:
                    help='writes DIR/simulate.csv and DIR/simulate.png')
 
 
-def write_csv(path: str, traj) -> None:
+def write_csv(path: str, traj, hardware: bool = False) -> None:
+    """The trajectory as CSV; hardware (a scene with MODEL.md 12's terms): also the
+    amplifier output and the measured capacitance and stroke of each taxel."""
     N = traj.stroke.shape[1]
     cols = (['t'] + [f'stroke{i + 1}' for i in range(N)] + [f'voltage{i + 1}' for i in range(N)]
             + [f'current{i + 1}' for i in range(N)] + [f'capacitance{i + 1}' for i in range(N)]
             + ['kinetic', 'potential', 'dissipated', 'work', 'energy_residual'])
+    if hardware:
+        cols += ([f'amplifier{i + 1}' for i in range(N)]
+                 + [f'measured_capacitance{i + 1}' for i in range(N)]
+                 + [f'measured_stroke{i + 1}' for i in range(N)])
     with open(path, 'w', newline='') as f:
         w = csv.writer(f)
         w.writerow(cols)
@@ -45,7 +51,15 @@ def write_csv(path: str, traj) -> None:
             row = [traj.t[k], *traj.stroke[k], *traj.voltage[k], *traj.current[k],
                    *traj.capacitance[k], traj.kinetic[k], traj.potential[k],
                    traj.dissipated[k], traj.work[k], traj.energy_residual[k]]
+            if hardware:
+                row += [*traj.amplifier_output[k], *traj.measured_capacitance[k],
+                        *traj.measured_stroke[k]]
             w.writerow([f'{x:.12g}' for x in row])
+
+
+def event_text(e) -> str:
+    """One Event in words: 'short of taxel 1 at t = 0.004 s'."""
+    return f'{e.kind} of taxel {e.taxel} at t = {e.time:.9g} s'
 
 
 def plot(path: str, traj, title: str) -> None:
@@ -66,6 +80,12 @@ def plot(path: str, traj, title: str) -> None:
     if traj.event_time is not None:
         for ax in axes:
             ax.axvline(traj.event_time * 1e3, color='r', ls='--', lw=1)
+    for e in traj.events:              # faults, breakdowns (MODEL.md 12), marked and named
+        for ax in axes:
+            ax.axvline(e.time * 1e3, color='k', ls=':', lw=1)
+        axes[0].annotate(f'{e.kind}:{e.taxel}', (e.time * 1e3, 1.0), xycoords=('data',
+                         'axes fraction'), fontsize='small', rotation=90, va='top',
+                         ha='right')
     for ax in axes:
         ax.grid(True, alpha=0.3)
     if N <= 10:
@@ -91,13 +111,15 @@ def run(args: argparse.Namespace) -> int:
     csv_path = os.path.join(args.output, 'simulate.csv')
     png_path = os.path.join(args.output, 'simulate.png')
     with replacing(csv_path, png_path) as (csv_tmp, png_tmp):
-        write_csv(csv_tmp, traj)
+        write_csv(csv_tmp, traj, twin.hardware.active)
         plot(png_tmp, traj, f'{traj.level} response, rtol {traj.rtol:g}')
     record = {'ok': bool(traj.ok), 'status': int(traj.status), 'message': traj.message,
               'level': traj.level, 'event_time': traj.event_time,
               'event_taxel': traj.event_taxel, 'steps': traj.steps, 'rejected': traj.rejected,
               'wall_time': traj.wall_time, 't_end': float(traj.t[-1]) if len(traj.t) else None,
               'final_stroke': traj.stroke[-1].tolist() if len(traj.t) else None,
+              'events': [{'time': e.time, 'taxel': e.taxel, 'kind': e.kind}
+                         for e in twin.events],
               'csv': csv_path, 'png': png_path}
     if args.json:
         print(json.dumps(record))
@@ -107,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
               f'-> {csv_path}, {png_path}')
         if len(traj.t):
             print('final strokes [µm]: ' + ', '.join(f'{s * 1e6:.4f}' for s in traj.stroke[-1]))
+        for e in twin.events:
+            print('event: ' + event_text(e))
     if not traj.ok:
         print(f'dea-twin simulate: error: {traj.message}', file=sys.stderr)
         return 1

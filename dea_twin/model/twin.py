@@ -38,7 +38,8 @@ from .geometry import BLOCK, Q_GY, Geometry
 from .linearize import linearize
 from .modes import Modes, modes
 from .faults import Event
-from .hardware import HardwareSpec, dress, fault_events, initial_memory, new_sensors, static_drive
+from .hardware import (HardwareSpec, Memory, dress, fault_events, initial_memory, new_sensors,
+                       static_drive)
 from .hardware_response import state_memory
 from .response import advance, check_dt, failed
 from .sensors import Sensors
@@ -315,7 +316,7 @@ class Twin:
         """Advance by dt [s] with the command held (zero-order hold); returns the new State.
         What a chain of calls carries (the held command, where the integrator is) is
         the twin's ``clock``."""
-        if self.hardware.active:       # through the hardware: one output of simulate()
+        if self.hardware.in_time:      # through the hardware: one output of simulate()
             traj, state = simulate(self, np.array([check_dt(dt)]), voltage=voltage,
                                    activation=activation, rtol=rtol)
             self._events.extend(traj.events)
@@ -325,6 +326,12 @@ class Twin:
             return failed(self, traj.status, traj.message)
         state, adopt, events = advance(self, dt, voltage=voltage, activation=activation,
                                        rtol=rtol)
+        if adopt and self.hardware.active:     # the sensors alone: the State measured
+            u = self.clock.hold.command.u
+            memory = Memory(state_memory(self).amplifier.settled(u, state.t),
+                            np.zeros(self.scene.n, dtype=bool), u.copy())
+            state = dress(state, self.hardware, self.sensors, memory, u)
+            self.clock.hold.state = state    # the hold still recognises its own State
         if adopt:
             self.state = state
         if events:

@@ -23,6 +23,7 @@ the tableau :class:`~.tableaus.Butcher` ``tab``.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -41,6 +42,8 @@ BRANCH_LOST = Status.FOLD.value         # quasi-static: the stage tangent is not
 #                                         definite (the static branch ends at a fold)
 MAX_STEPS = Status.MAX_STEPS.value      # the attempts ran out before the last output
 BREAKDOWN = Status.BREAKDOWN.value      # an event: a DE's field reached E_b (.events)
+# The default of a Task's hardware arrays (never read while their flag is off).
+_NONE = np.zeros(0)
 # Slots of Outputs.stats.
 N_STATS = 11
 (S_STEPS, S_REJECTED, S_NEWTON, S_FAILED_STAGES, S_H, S_T_EVENT, S_TAXEL, S_OUTPUTS,
@@ -76,13 +79,14 @@ class Task(NamedTuple):
     gde: np.ndarray         # (N,) the DE branches' strengths g (pull-in rule)
     taude: np.ndarray       # (N,) [s] their relaxation times
     werr: np.ndarray        # (n,) [1, m/rad] error weights of q
-    # the hardware of MODEL.md 12 (:mod:`.inputs`); off: ramp False, imax inf, breakdown False
-    du: np.ndarray          # (N,) [V/s] the input's rate: u(t) = u + du (t - t_u)
-    t_u: float              # [s] the time u holds at
-    ramp: bool              # du is used (else u is held)
-    imax: float             # [A] the electrode current limit (inf: none)
-    eb: np.ndarray          # (N,) [C/m^2] eps_i E_b: the breakdown event's threshold (inf: off)
-    breakdown: bool         # the breakdown event is checked
+    # the hardware of MODEL.md 12 (:mod:`.inputs`); off (the defaults): ramp False, imax
+    # inf, breakdown False (du and eb are then not read)
+    du: np.ndarray = _NONE  # (N,) [V/s] the input's rate: u(t) = u + du (t - t_u)
+    t_u: float = 0.0        # [s] the time u holds at
+    ramp: bool = False      # du is used (else u is held)
+    imax: float = math.inf  # [A] the electrode current limit (inf: none)
+    eb: np.ndarray = _NONE  # (N,) [C/m^2] eps_i E_b: the breakdown event's threshold (inf: off)
+    breakdown: bool = False  # the breakdown event is checked
 
 
 class Outputs(NamedTuple):
