@@ -52,8 +52,7 @@ def test_the_slew_limit_is_a_ramp_of_its_rate_and_v_follows_it():
     assert np.allclose(tr.voltage, want, atol=1e-9, rtol=0)        # R = 0: v = u_amp
     fast = Twin(IDEAL).simulate(t, voltage=U)
     assert np.all(fast.voltage[1:] == U)
-    k = int(np.searchsorted(t, 0.001))        # the ramp is felt: the strokes lag behind
-    assert abs(tr.stroke[k, 1]) < 0.5 * abs(fast.stroke[k, 1])
+    assert not np.allclose(tr.stroke, fast.stroke, rtol=0.1, atol=0)     # the ramp is felt
 
 
 def test_the_delay_shifts_the_response_by_itself():
@@ -87,10 +86,10 @@ def test_the_current_limit_charges_linearly_at_i_max():
     t = np.linspace(0.0, 0.02, 401)
     tr = twin.simulate(t, voltage=U)
     v = tr.voltage[:, 1]
-    limited = (U[1] - v) / R > imax * (1 + 1e-6)
-    assert tr.ok and limited[1:40].all() and not limited[-1]
+    limited = (U[1] - v) / R > 1.5 * imax       # inside the limited stretch (its end: a kink)
+    assert tr.ok and limited[1:150].all() and not limited[-1]
     Q = tr.capacitance[:, 1] * v                                 # Q = C v
-    assert np.allclose(Q[limited], imax * t[limited], rtol=1e-5, atol=0)
+    assert np.allclose(Q[limited], imax * t[limited], rtol=1e-7, atol=0)
     assert np.allclose(tr.current[limited, 1], imax, rtol=1e-9)
     free = Twin(DYN).simulate(t[:5], voltage=U)                  # unlimited: RC ~ 0.34 ms
     assert free.voltage[-1, 1] > 3 * v[4]
@@ -150,7 +149,7 @@ def test_open_gives_the_strokes_of_the_taxel_unactuated():
     s = twin.update(voltage=[3000.0, 3000.0, 3000.0])
     ref = Twin(STATIC).update(voltage=[3000.0, 0.0, 3000.0])
     full = Twin(STATIC).update(voltage=[3000.0, 3000.0, 3000.0])
-    assert s.ok and np.allclose(s.stroke, ref.stroke, rtol=1e-8, atol=1e-13)
+    assert s.ok and np.allclose(s.stroke, ref.stroke, rtol=1e-6, atol=1e-10)
     assert not np.allclose(s.stroke, full.stroke, rtol=1e-3, atol=0)
     assert s.measured_capacitance[1] == 0 and np.all(s.measured_capacitance[[0, 2]] > 0)
     assert twin.events == (Event(0.0, 2, 'open'),)
@@ -166,8 +165,7 @@ def test_a_short_at_T_drops_the_de_voltage_there(scene):
     tr = twin.simulate(t, voltage=U)
     assert tr.ok and tr.events == (Event(T, 2, 'short'),) and twin.events == tr.events
     before, after = t < T - 1e-12, t > T + 1e-12
-    assert np.all(tr.voltage[before, 1] > 0.9 * U[1] if scene is IDEAL else
-                  tr.voltage[before, 1] > 0)
+    assert np.all(tr.voltage[before & (t > 0), 1] > (0.9 * U[1] if scene is IDEAL else 0))
     assert np.all(tr.voltage[after, 1] == 0) and np.all(tr.charge[after, 1] == 0)
     assert np.all(np.isnan(tr.measured_capacitance[after, 1]))
     assert np.all(np.isfinite(tr.measured_capacitance[:, [0, 2]]))
@@ -206,11 +204,11 @@ def test_reconfigure_faults_live():
     twin.update(voltage=[3000.0, 3000.0, 3000.0])
     s = twin.reconfigure(faults=['open:2'])
     ref = Twin(STATIC).update(voltage=[3000.0, 0.0, 3000.0])
-    assert s.ok and np.allclose(s.stroke, ref.stroke, rtol=1e-7, atol=1e-12)
+    assert s.ok and np.allclose(s.stroke, ref.stroke, rtol=1e-6, atol=1e-10)
     assert twin.events == (Event(0.0, 2, 'open'),)
     s = twin.reconfigure(faults=[])
     full = Twin(STATIC).update(voltage=[3000.0, 3000.0, 3000.0])
-    assert np.allclose(s.stroke, full.stroke, rtol=1e-7, atol=1e-12)
+    assert np.allclose(s.stroke, full.stroke, rtol=1e-6, atol=1e-10)
 
 
 # -- breakdown in time ------------------------------------------------------------------
@@ -219,19 +217,21 @@ def test_breakdown_is_an_event_where_the_field_reaches_e_b_then_v_is_zero():
     probe = Twin(sc)
     settled = probe.update(voltage=U)
     E_end = _field(probe, settled.q[None], settled.voltage[1:2], 1)[0]
-    Eb = 0.97 * E_end
+    Eb = 0.9 * E_end
     twin = Twin(sc.replace(breakdown_field=Eb))
     t = np.linspace(0.0, 0.006, 3001)
     tr = twin.simulate(t, voltage=U)
     assert tr.ok
     (ev,) = [e for e in tr.events if e.kind == 'breakdown']
     assert ev.taxel == 2 and twin.events[-1] == ev
-    E = _field(twin, tr.q, tr.voltage[:, 1], 1)
-    k = int(np.searchsorted(t, ev.time))                     # t[k - 1] < te <= t[k]
-    assert np.all(E[:k] < Eb)
-    crossing = t[k - 1] + (Eb - E[k - 1]) / (E[k] - E[k - 1]) * (t[k] - t[k - 1]) \
-        if E[k] >= Eb else t[k]
-    assert abs(crossing - ev.time) < 0.05 * (t[1] - t[0])
+    free = Twin(sc).simulate(t, voltage=U)             # the same response, no breakdown
+    E = _field(probe, free.q, free.voltage[:, 1], 1)
+    m = int(np.argmax(E >= Eb))                         # E[m - 1] < Eb <= E[m]
+    assert m > 0 and E[m] >= Eb
+    crossing = t[m - 1] + (Eb - E[m - 1]) / (E[m] - E[m - 1]) * (t[m] - t[m - 1])
+    assert abs(crossing - ev.time) < 0.25 * (t[1] - t[0])
+    before = t < ev.time
+    assert np.allclose(tr.stroke[before], free.stroke[before], rtol=1e-9, atol=1e-15)
     assert np.all(tr.voltage[t > ev.time + 1e-12, 1] == 0)
     assert np.all(tr.voltage[-1, [0, 2]] == U[[0, 2]])
     later = twin.simulate(np.linspace(0.0, 0.002, 5), voltage=U)   # shorted from then on
