@@ -279,3 +279,33 @@ def test_the_cli_prints_the_events(capsys, tmp_path):
                              {'time': 0.0005, 'taxel': 2, 'kind': 'short'}]
     head = (tmp_path / 'simulate.csv').read_text().splitlines()[0]
     assert 'amplifier1' in head and 'measured_capacitance3' in head
+
+
+# -- advance (the node's step) -------------------------------------------------------------
+def test_advance_through_the_amplifier_follows_the_ramp_and_simulate():
+    S = 1.0e6
+    sc = IDEAL.replace(amplifier_slew_rate=S, faults=['short:3@0.0025'])
+    twin, whole = Twin(sc), Twin(sc)
+    ticks = np.arange(1, 6) * 1e-3
+    states = [twin.advance(1e-3, voltage=U) for _ in ticks]
+    tr = whole.simulate(ticks, voltage=U)
+    assert all(s.ok for s in states) and twin.events == whole.events == (
+        Event(0.0025, 3, 'short'),)
+    got = np.array([s.amplifier_output for s in states])
+    assert np.allclose(got, np.minimum(S * ticks[:, None], U), atol=1e-9, rtol=0)
+    assert np.allclose(got, tr.amplifier_output, atol=1e-9, rtol=0)
+    strokes = np.array([s.stroke for s in states])
+    assert np.allclose(strokes, tr.stroke, rtol=0, atol=20 * tr.rtol * np.max(np.abs(tr.stroke)))
+    assert [s.voltage[2] for s in states][2:] == [0.0, 0.0, 0.0]
+
+
+def test_noise_leaves_the_exact_response_of_advance_as_it_was():
+    noisy = Twin(DYN.replace(capacitance_noise=1e-13, stroke_noise=1e-8, noise_seed=5))
+    clean = Twin(DYN)
+    for _ in range(4):
+        a = noisy.advance(1e-3, voltage=U)
+        b = clean.advance(1e-3, voltage=U)
+        assert np.array_equal(a.stroke, b.stroke) and np.array_equal(a.q, b.q)
+        d = a.measured_stroke - a.stroke
+        assert np.all(d != 0) and np.all(np.abs(d) < 6e-8)
+        assert np.array_equal(b.measured_stroke, b.stroke)
