@@ -215,7 +215,7 @@ def state_of(twin, dsys: DynamicSystem, y: DynState, u: np.ndarray, is_voltage: 
     return State(q=y.q, activation=a, voltage=u.copy() if is_voltage else None, result=result,
                  geometry=twin.geometry, reference_y=ref.reference_y, t=y.t,
                  velocity=y.v, internal=y.e, charge=np.where(dsys.R > 0, y.Q, C * u),
-                 stepper_memory=(crossed, float(y.h)))
+                 stepper_memory=(crossed, float(y.h)), amplifier=u)
 
 
 def run(twin, t_rel: np.ndarray, u: np.ndarray, is_voltage: bool, rtol: float, options=None,

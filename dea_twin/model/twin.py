@@ -13,6 +13,12 @@ whose solve fails or ends unstable comes back flagged (``ok`` False) and leaves
 ``twin.state`` as it was. Every state also says whether it is physical
 (``State.physical``, ``State.violations``: dea_twin/model/validity.py).
 
+The hardware around the array (MODEL.md 12: amplifier, sensors, faults; docs/DYNAMICS.md)
+is ``twin.hardware`` (the scene's keys; with every key off no path does any of it),
+``twin.sensors`` (the one random stream) and ``twin.events`` (every fault as it appears,
+breakdown and pull-in); a State carries ``amplifier_output``, ``measured_capacitance``
+and ``measured_stroke``.
+
 The Twin is a facade over modules of their own: the command (command.py), the
 reference and its cold start (coldstart.py), the branch followed, its snap-throughs
 and folds (branch.py), the state record (state.py), the twin's time state
