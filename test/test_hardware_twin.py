@@ -309,3 +309,12 @@ def test_noise_leaves_the_exact_response_of_advance_as_it_was():
         d = a.measured_stroke - a.stroke
         assert np.all(d != 0) and np.all(np.abs(d) < 6e-8)
         assert np.array_equal(b.measured_stroke, b.stroke)
+
+
+def test_the_work_along_a_ramp_into_an_ideal_source_keeps_the_energy_balance():
+    # the ramp starts at 0 V: no jump, all the source's work is along the ramp
+    t = np.linspace(0.0, 0.01, 101)
+    tr = Twin(IDEAL.replace(amplifier_slew_rate=1e6)).simulate(t, voltage=U, rtol=1e-6)
+    step = Twin(IDEAL).simulate(t, voltage=U, rtol=1e-6)
+    assert tr.ok and abs(tr.work[-1]) > 0.5 * abs(step.work[-1])
+    assert np.max(np.abs(tr.energy_residual)) < 0.01 * np.max(np.abs(tr.work))

@@ -21,9 +21,8 @@ split where the form of the drive changes:
 
 A jump of the drive into an ideal source (R = 0: a set-point arriving with no slew limit,
 a fault) restarts the steps small and counts the jump of V as work done by the source (as
-a new command does, dea_twin/model/response.py); a charge dumped counts likewise. The work
-the source does along a ramp into an ideal source (R = 0 with a slew rate) is not in
-``work``: there ``energy_residual`` is no check of the integration.
+a new command does, dea_twin/model/response.py); a charge dumped counts likewise; the
+work along a ramp into an ideal source is the stepper's (``inputs.ramp_work_power``).
 """
 
 from __future__ import annotations

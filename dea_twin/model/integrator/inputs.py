@@ -10,7 +10,12 @@ implicit stage Q = psi_Q + c Q' with Q' = I: the unlimited solution's current, w
 beyond the limit, is replaced by +-I_max (the clipped law is monotone in Q, so this is its
 one solution); Q'' is then 0.
 
-Both are compiled inline into the loop; with every hardware term off (task.ramp False,
+**The work along a ramp** into an ideal source (R = 0): the activation follows the input,
+so the source's power through it is dV/da da/dt (:func:`ramp_work_power`), added to the
+stage's (inertial level; the quasi-static level's work is the rule in a along the stages,
+which sees the ramp already).
+
+All are compiled inline into the loop; with every hardware term off (task.ramp False,
 task.imax inf) they copy u and test one flag.
 """
 
@@ -73,6 +78,19 @@ def input_second_rates(task, P, fQ, sQ):
                 sQ[i] = 0.0
             elif task.ramp:
                 sQ[i] += task.du[i] / R[i]
+
+
+@jit_inline
+def ramp_work_power(task, P, us, dVda):
+    """The power [W] an ideal source (R_i = 0) does through the activation along its ramp,
+    sum_i dV/da_i da_i/dt with a_i = (u_i / V_full)^2, da_i/dt = 2 u_i u_i' / V_full^2 (the
+    held input's work is its jump, counted by the caller); dVda (N,) [J] at the stage."""
+    R, Vf = P.R, P.V_full
+    p = 0.0
+    for i in range(us.shape[0]):
+        if R[i] == 0.0 and task.du[i] != 0.0:
+            p += dVda[i] * 2.0 * us[i] * task.du[i] / (Vf * Vf)
+    return p
 
 
 @jit_inline

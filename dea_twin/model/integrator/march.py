@@ -18,7 +18,8 @@ from .controller import STAGE_FAILURE_SHRINK, min_step, propose, step_length
 from .dense import keep_segment, write_outputs
 from .error import local_error
 from .events import first_event, start_pull_in
-from .inputs import input_second_rates, limit_rates, stage_field, stage_input
+from .inputs import (input_second_rates, limit_rates, ramp_work_power, stage_field,
+                     stage_input)
 from .records import (BRANCH_LOST, M_C, M_ETA, M_FACTOR, M_RATES, M_REJECTED, MAX_STEPS, OK,
                       S_FACTORISATIONS, S_FAILED_STAGES, S_H, S_NEWTON, S_OUTPUTS, S_REJECTED,
                       S_STEPS, S_T_EVENT, S_TAXEL, STEP_FAILED, new_work)
@@ -68,6 +69,8 @@ def start(y, t, task, P, mem, w):
             input_second_rates(task, P, w.FQ[0], w.SQ[0])
     w.Wp[0] = work_power(y.v, y.Q, w.FQ[0], w.L, w.UX, w.UY, w.UT, w.C, level, P, w.DV[0],
                          w.Ws)
+    if task.ramp and level == 0:
+        w.Wp[0] += ramp_work_power(task, P, w.us, w.DV[0])
     start_pull_in(t, y.crossed, task, P, w)
     if level == 1:
         for j in range(n):

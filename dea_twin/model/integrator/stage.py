@@ -35,7 +35,7 @@ from ..jit import jit_borrowed, jit_inline
 from ..kernels import SCRATCH_L
 from ..linalg import back_solve, cho_solve, cholesky_scaled
 from ..status import Status
-from .inputs import limit_current, stage_field, stage_input
+from .inputs import limit_current, ramp_work_power, stage_field, stage_input
 
 # Codes of a stage solve, members of the model's status table (plain ints for numba).
 CONVERGED = Status.CONVERGED.value
@@ -247,6 +247,8 @@ def stages(y, t, hh, c, task, P, tab, mem, w):
                           w.DV[si], w.Ws)
         w.Wp[si] = work_power(w.Yv[si], w.YQ[si], w.FQ[si], w.L, w.UX, w.UY, w.UT, w.C, level,
                               P, w.DV[si], w.Ws)
+        if task.ramp and level == 0:
+            w.Wp[si] += ramp_work_power(task, P, w.us, w.DV[si])
         if task.breakdown:
             stage_field(w.vde, w.C, P, w.Yf[si])
     return st, newton, fresh
