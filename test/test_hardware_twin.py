@@ -318,3 +318,26 @@ def test_the_work_along_a_ramp_into_an_ideal_source_keeps_the_energy_balance():
     step = Twin(IDEAL).simulate(t, voltage=U, rtol=1e-6)
     assert tr.ok and abs(tr.work[-1]) > 0.5 * abs(step.work[-1])
     assert np.max(np.abs(tr.energy_residual)) < 0.01 * np.max(np.abs(tr.work))
+
+
+def test_the_amplifier_keys_change_live():
+    twin = Twin(IDEAL.replace(amplifier_slew_rate=1e6))
+    twin.simulate([0.004], voltage=U)
+    twin.reconfigure(amplifier_slew_rate=2e6, amplifier_delay=1e-3)
+    t = np.linspace(0.0, 0.004, 41)
+    tr = twin.simulate(t, voltage=[0.0, 0.0, 0.0])           # down at the new rate, later
+    want = np.clip(U - 2e6 * (t[:, None] - 1e-3).clip(0), 0, None)
+    assert np.allclose(tr.amplifier_output, want, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize('level', ['quasi_static', 'auto'])
+def test_the_hardware_at_the_quasi_static_level(level):
+    sc = DYN.replace(dynamics=level, amplifier_slew_rate=1e6, amplifier_current_limit=1e-4,
+                     faults=['short:3@0.005'])
+    t = np.linspace(0.0, 0.01, 21)
+    tr = Twin(sc).simulate(t, voltage=U)
+    assert tr.ok and tr.events == (Event(0.005, 3, 'short'),)
+    limited = (U[1] - tr.voltage[:, 1]) / 1e6 > 1.5e-4
+    assert limited[1:5].all()
+    assert np.allclose(tr.charge[limited, 1], 1e-4 * t[limited], rtol=1e-7)
+    assert np.all(tr.voltage[t > 0.005, 2] == 0)
