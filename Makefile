@@ -47,6 +47,7 @@ figures: $(WARM)
 	$(PY) -m dea_twin.bench.hard_cases -o docs
 	$(PY) -m dea_twin.bench.findings -o docs
 	$(PY) -m dea_twin.bench.electromechanics -o docs
+	$(PY) -m dea_twin.bench.hardware_figure -o docs
 	$(PY) -m dea_twin.scene_doc -o docs/SCENES.md
 
 freeze: $(STAMP)
