@@ -81,7 +81,7 @@ def _samples(path: str) -> tuple[dict[str, list[Sample]], dict[str, list[Sample]
     count = 0
     try:
         for m in iter_messages(path):
-            name = m.topic.rsplit('/', 1)[-1]
+            name = m.output_name
             if name in COMMAND_TOPICS and m.type == F64:
                 key = name
             elif name in OUTPUT_TOPICS and m.type == (JOINT_STATE if OUTPUT_TOPICS[name][1] else F64):

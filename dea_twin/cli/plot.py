@@ -83,7 +83,7 @@ def read_series(path: str) -> dict[str, Series]:
     rows: dict[tuple[str, bool], list[tuple[int, list[float], int]]] = defaultdict(list)
     with _quiet_stderr():
         for m in iter_messages(path):
-            name = m.topic.rsplit('/', 1)[-1]
+            name = m.output_name
             stamped = name.endswith(STAMPED_SUFFIX) and m.type == JOINT_STATE
             key = name[:-len(STAMPED_SUFFIX)] if stamped else name
             if key not in keys or not (stamped or m.type == F64):

@@ -87,6 +87,15 @@ class RecordedMessage:
         """The schema text; RecordingError when it is not UTF-8."""
         return schema_text(self.schema_data, self.type)
 
+    @property
+    def output_name(self) -> str:
+        """The topic's name as the twin's tools match it, whatever the namespace: its last
+        component ('strokes' for /left/dea_twin/strokes), or 'measured/NAME' for the
+        measured outputs (/dea_twin/measured/strokes, MODEL.md 12), so a plot or a fit
+        of the exact outputs never mixes the measured ones in."""
+        parent, _, name = self.topic.rpartition('/')
+        return f'measured/{name}' if parent.rpartition('/')[2] == 'measured' else name
+
 
 def schema_text(data: bytes, type_name: str) -> str:
     """A schema record's data as text; RecordingError naming the type when it is not UTF-8."""

@@ -22,6 +22,7 @@ from ..model.errors import CommandError
 from ..model.geometry import BLOCK, Q_GY
 from ..model.text import shown
 from ..model.twin import State
+from .taxel_health import TaxelStatus
 from .topics import FRAME_ID, taxel_names
 
 
@@ -146,15 +147,26 @@ LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
 
 
 def diagnostics(name: str, level: str, message: str, values: dict[str, object],
-                stamp: Time, hardware_id: str) -> DiagnosticArray:
-    """One DiagnosticStatus; ``name`` and ``hardware_id`` carry the node's full name, so
-    twins in several namespaces can be told apart."""
+                stamp: Time, hardware_id: str,
+                more: Sequence[DiagnosticStatus] = ()) -> DiagnosticArray:
+    """The twin's DiagnosticStatus first, then ``more`` (the taxels'); ``name`` and
+    ``hardware_id`` carry the node's full name, so twins in several namespaces can be
+    told apart."""
     status = DiagnosticStatus(level=LEVELS[level], name=name, message=message,
                               hardware_id=hardware_id)
     status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-    msg = DiagnosticArray(status=[status])
+    msg = DiagnosticArray(status=[status, *more])
     msg.header.stamp = stamp
     return msg
+
+
+def taxel_diagnostics(node: str, statuses: Sequence[TaxelStatus]) -> list[DiagnosticStatus]:
+    """One DiagnosticStatus per taxel (:mod:`dea_twin.ros.taxel_health`): name
+    'NODE: taxel i', hardware_id 'taxel i', the level and message of its conditions."""
+    return [DiagnosticStatus(level=LEVELS[s.level], name=f'{node}: {s.hardware_id}',
+                             message=s.message, hardware_id=s.hardware_id,
+                             values=[KeyValue(key=k, value=v) for k, v in s.values])
+            for s in statuses]
 
 
 def multiarray_values(msg: Float64MultiArray) -> np.ndarray:

@@ -43,19 +43,25 @@ from .timing import step_period
 
 
 def descriptor(key: Key) -> ParameterDescriptor:
-    """The ParameterDescriptor of one scene key: its rule and bounds from the Key table."""
+    """The ParameterDescriptor of one scene key: its rule and bounds from the Key table.
+
+    Every key is dynamically typed except ``faults``, a STRING_ARRAY (:func:`fault_texts`:
+    rclpy types an empty list as BYTE_ARRAY, ``ros2 param set`` as BOOL_ARRAY; the node
+    turns either into an empty STRING_ARRAY before rclpy checks the type)."""
     shape = {GLOBAL: ('one word' if key.choices else 'a boolean' if key.rule == 'flag'
-                      else 'one number'), TAXEL: 'a number for every taxel or a list of N',
+                      else 'a list of texts' if key.rule == 'faults' else 'one number'),
+             TAXEL: 'a number for every taxel or a list of N',
              JUNCTION: 'a number for every junction or a list of N - 1'}[key.shape]
     unit = f' [{key.unit}]' if key.unit else ''
+    texts = key.rule == 'faults'
     d = ParameterDescriptor(
         name=key.name,
-        type=ParameterType.PARAMETER_NOT_SET,
+        type=ParameterType.PARAMETER_STRING_ARRAY if texts else ParameterType.PARAMETER_NOT_SET,
         description=f'{key.description}{unit}',
         additional_constraints=(f'{shape}, each {rule_text(key)}'
                                 + ('' if key.live else '; read-only while the node runs')),
         read_only=not key.live,
-        dynamic_typing=True,
+        dynamic_typing=not texts,
     )
     # Ranges of the scalar keys, from the same bounds the Scene checks (rclpy checks
     # them before the on-set callback; a 'nonnegative' key's range includes 0).
@@ -108,6 +114,23 @@ def check_node_scene(scene: Scene, use_sim_time: bool) -> None:
     check_dynamics(scene)
 
 
+def fault_texts(value: Any) -> list[str] | None:
+    """A ``faults`` parameter value as the list of texts its STRING_ARRAY holds, or None
+    when it is no list of texts (rclpy then refuses its type, naming both).
+
+    An empty array of any type is the empty list (rclpy types ``[]`` as BYTE_ARRAY,
+    ``ros2 param set NODE faults "[]"`` sends BOOL_ARRAY); one text is a list of one
+    (``ros2 param set /dea_twin faults open:2``); a list (or tuple) of texts stays. The
+    texts themselves are checked by the Scene (``scene key 'faults': entry ...``)."""
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, (list, tuple, array.array)) or hasattr(value, 'tolist'):
+        items = list(value.tolist() if hasattr(value, 'tolist') else value)
+        if all(isinstance(v, str) for v in items):
+            return items
+    return None
+
+
 def to_scene_value(value: Any) -> Any:
     """A parameter value as the Scene takes it: numbers stay, arrays become lists."""
     if isinstance(value, (array.array, tuple)):
@@ -119,9 +142,12 @@ def to_scene_value(value: Any) -> Any:
 
 def ros_value(key: Key, value: Any) -> Any:
     """A validated scene value typed as rcl should read it: a 'count' an int, a 'flag'
-    a bool, a word a str, every other number a float and every list all floats."""
+    a bool, a word a str, the faults a list of texts, every other number a float and
+    every other list all floats."""
     if key.rule in ('flag', 'choice'):
         return value
+    if key.rule == 'faults':    # a STRING_ARRAY: each fault as its text
+        return [str(f) for f in ([value] if isinstance(value, str) else value)]
     if key.rule == 'count':
         return int(value)
     if isinstance(value, (list, tuple)):

@@ -26,6 +26,7 @@ callback's length, about CALLBACK_BUDGET, with factor 0).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -162,3 +163,35 @@ class RateMeter:
 
     def clear(self) -> None:
         self._marks.clear()
+
+
+# A sample time within this fraction of a sensor period counts as reached (the states'
+# times are sums of time_steps, a few ulps off the multiple of 1 / sensor_rate).
+SAMPLE_TOLERANCE = 1e-9
+
+
+class SensorSchedule:
+    """Which states of a twin in time the measured topics carry (MODEL.md 12):
+    ``sensor_rate`` [Hz] of simulated time, the first state at or past each sample time
+    k / sensor_rate (k = 0, 1, ...); rate 0: every state. A state grid coarser than the
+    rate gives every state (a sensor cannot sample between two states).
+
+    Pure: :meth:`due` is asked once per state, in time order; :meth:`restart` at a new
+    rate (the next state is then due)."""
+
+    def __init__(self, rate: float = 0.0):
+        self.restart(rate)
+
+    def restart(self, rate: float) -> None:
+        self.rate = float(rate)
+        self._last: int | None = None    # the index k of the last sample taken
+
+    def due(self, t: float) -> bool:
+        """True when the state at simulated time t [s] is the next sample."""
+        if not self.rate > 0:
+            return True
+        k = math.floor(t * self.rate + SAMPLE_TOLERANCE)
+        if self._last is not None and k <= self._last:
+            return False
+        self._last = k
+        return True

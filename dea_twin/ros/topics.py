@@ -57,7 +57,8 @@ class Topic:
     direction: str      # 'in' (the node subscribes) or 'out' (the node publishes)
     description: str
     # An output's role: 'control' (a twin in time publishes every simulated step),
-    # 'view' (at the scene's view_rate) or 'health' (/diagnostics, 1 Hz and on news).
+    # 'sensor' (the measured outputs, at sensor_rate of simulated time), 'view' (at the
+    # scene's view_rate) or 'health' (/diagnostics, 1 Hz and on news).
     role: str = 'control'
 
     def resolve(self, node: str = '/dea_twin') -> str:
@@ -92,10 +93,25 @@ TOPICS: tuple[Topic, ...] = (
     Topic('~/capacitance_stamped', 'sensor_msgs/msg/JointState', CONTROL_QOS, 'out',
           'the capacitances stamped with their (simulated) time: names taxel_i, position = '
           'capacitance [F], velocity and effort empty'),
+    # The measured outputs (MODEL.md 12: the sensors' bias, drift and noise, the faults'
+    # readings), beside the exact ones, at sensor_rate of simulated time (0: with every
+    # state); a controller reads these, as it would a rig's sensors.
+    Topic('~/measured/capacitance', 'std_msgs/msg/Float64MultiArray', CONTROL_QOS, 'out',
+          'N measured capacitances [F] (bias, drift, noise; 0 for an open taxel, NaN for a '
+          'short or a sensor dropout), unstamped', role='sensor'),
+    Topic('~/measured/strokes', 'std_msgs/msg/Float64MultiArray', CONTROL_QOS, 'out',
+          'N measured strokes [m] (noise; NaN for a sensor dropout), unstamped', role='sensor'),
+    Topic('~/measured/joint_states', 'sensor_msgs/msg/JointState', CONTROL_QOS, 'out',
+          'the measured strokes stamped, as ros2_control reads a position sensor: names '
+          'taxel_i, position = measured stroke [m], velocity and effort empty', role='sensor'),
+    Topic('~/measured/capacitance_stamped', 'sensor_msgs/msg/JointState', CONTROL_QOS, 'out',
+          'the measured capacitances stamped: names taxel_i, position = measured capacitance '
+          '[F], velocity and effort empty', role='sensor'),
     Topic('~/markers', 'visualization_msgs/msg/MarkerArray', MARKER_QOS, 'out',
           'membrane cross-section, spacers and bias springs for RViz / Foxglove', role='view'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS, 'out',
-          'solver and command health', role='health'),
+          'solver and command health, and one status per taxel (OK or its fault named)',
+          role='health'),
 )
 TOPIC_BY_NAME = {t.name: t for t in TOPICS}
 FRAME_ID = 'dea_array'

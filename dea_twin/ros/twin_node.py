@@ -56,15 +56,18 @@ from ..model import warmup
 from ..model.twin import State, Twin
 from . import commands, convert
 from .health import Counters, Health, behind, physical, solve_values, time_values
-from .params import (check_node_scene, descriptor, heartbeat_period, node_arguments,
-                     to_scene_value)
-from .timing import Hold, Pace, RateMeter, step_period
+from .params import (check_node_scene, descriptor, fault_texts, heartbeat_period,
+                     node_arguments, to_scene_value)
+from .taxel_health import TaxelBoard
+from .timing import Hold, Pace, RateMeter, SensorSchedule, step_period
 from .topics import CLOCK_QOS, CLOCK_TOPIC, RESET_SERVICE, TOPIC_BY_NAME
 
 # /diagnostics period [s] (and at once on news): the diagnostic_aggregator's 1 Hz. At
 # publish_rate it went out ~450 times a second at 1 kHz (issue 19), each costing more
 # than a step.
 DIAGNOSTICS_PERIOD = 1.0
+# The scene keys that are lists of texts: STRING_ARRAY parameters (params.descriptor).
+TEXT_LISTS = frozenset(k.name for k in KEYS if k.rule == 'faults')
 
 
 class TwinNode(Node):
@@ -98,6 +101,8 @@ class TwinNode(Node):
         from geometry_msgs.msg import PoseArray
         from visualization_msgs.msg import MarkerArray
         self._pub_diag = pub('/diagnostics', DiagnosticArray)
+        self._board = TaxelBoard()         # the taxels' statuses (taxel_health)
+        self._taxel_msgs: list = []        # ... as DiagnosticStatus, built on change
         # (publisher, build(state, stamp) -> message). The control outputs go out with
         # every state (a twin in time: every step); the view outputs at view_rate.
         self._control = (
@@ -109,6 +114,17 @@ class TwinNode(Node):
              lambda st, _: convert.array_msg(st.capacitance)),
             (pub('~/capacitance_stamped', JointState),
              lambda st, stamp: convert.stamped_values(st.capacitance, stamp)),
+        )
+        # The measured outputs (MODEL.md 12) at sensor_rate (SensorSchedule).
+        self._measured = (
+            (pub('~/measured/capacitance', Float64MultiArray),
+             lambda st, _: convert.array_msg(st.measured_capacitance)),
+            (pub('~/measured/strokes', Float64MultiArray),
+             lambda st, _: convert.array_msg(st.measured_stroke)),
+            (pub('~/measured/joint_states', JointState),
+             lambda st, stamp: convert.stamped_values(st.measured_stroke, stamp)),
+            (pub('~/measured/capacitance_stamped', JointState),
+             lambda st, stamp: convert.stamped_values(st.measured_capacitance, stamp)),
         )
         self._view = ((pub('~/spacer_poses', PoseArray), convert.pose_array),
                       (pub('~/markers', MarkerArray), convert.markers))
@@ -130,6 +146,7 @@ class TwinNode(Node):
                 JointState, '~/taxel_commands', self._on_taxel_command, qos),
         }
         self._reset_service = self.create_service(Trigger, RESET_SERVICE, self._on_reset)
+        self.add_pre_set_parameters_callback(self._typed_parameters)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _make_timers(self, scene: Scene) -> None:
@@ -144,13 +161,24 @@ class TwinNode(Node):
         self._viewed: tuple[State | None, float] = (None, 0.0)  # (state, monotonic [s]) last viewed
         self._view_timer = self.create_timer(1.0 / scene.view_rate, self._on_view)
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._on_diagnostics)
+        self._sensor = SensorSchedule(scene.sensor_rate)
+        self._sensor_timer = None           # a static twin's measured outputs at sensor_rate
         self._configure_stepping()
 
     # -- parameters -------------------------------------------------------------
     def _declare_scene(self) -> Scene:
         """Declare every scene key (overridden by --params-file) and build the Scene."""
         try:
-            self.declare_parameters('', [(k.name, k.default, descriptor(k)) for k in KEYS])
+            # A list of texts is declared by its type (STRING_ARRAY): rclpy would type
+            # its empty default as BYTE_ARRAY. Without an override it is then unset, and
+            # set to its default here.
+            self.declare_parameters('', [
+                (k.name, Parameter.Type.STRING_ARRAY if k.name in TEXT_LISTS else k.default,
+                 descriptor(k)) for k in KEYS])
+            for name in TEXT_LISTS:
+                if self._parameters[name].type_ == Parameter.Type.NOT_SET:
+                    self.set_parameters([Parameter(name, Parameter.Type.STRING_ARRAY,
+                                                   fault_texts(KEY_BY_NAME[name].default))])
         except ParameterException as e:     # an override outside a descriptor's range
             raise SceneError(one_line(e, 300)) from None
         declared = set(self._parameters)
@@ -159,6 +187,21 @@ class TwinNode(Node):
             Scene.from_params({u: 0 for u in unknown[:1]})   # raises SceneError with a hint
         values = {k.name: to_scene_value(self.get_parameter(k.name).value) for k in KEYS}
         return Scene.from_params(values)
+
+    @staticmethod
+    def _typed_parameters(params: list[Parameter]) -> list[Parameter]:
+        """Before rclpy checks the types: a list-of-texts key given as an empty array of
+        any type (rclpy types [] as BYTE_ARRAY, ``ros2 param set`` as BOOL_ARRAY) or as
+        one text becomes its STRING_ARRAY (:func:`params.fault_texts`); anything else
+        is left for rclpy to refuse by type."""
+        out = []
+        for p in params:
+            if p.name in TEXT_LISTS and p.type_ != Parameter.Type.STRING_ARRAY:
+                texts = fault_texts(p.value)
+                if texts is not None:
+                    p = Parameter(p.name, Parameter.Type.STRING_ARRAY, texts)
+            out.append(p)
+        return out
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: to_scene_value(p.value) for p in params if p.name in KEY_BY_NAME}
@@ -186,7 +229,7 @@ class TwinNode(Node):
                 self._heartbeat.cancel()
                 self.destroy_timer(self._heartbeat)
                 self._heartbeat = self.create_timer(period, self._on_heartbeat)
-            if changes.keys() & {'dynamics', 'time_step', 'real_time_factor'}:
+            if changes.keys() & {'dynamics', 'time_step', 'real_time_factor', 'sensor_rate'}:
                 self._configure_stepping()
             self._shown = self._last_solve = state
             self._health.kind = self._assess(state, f'reconfigured: {", ".join(sorted(changes))}')
@@ -211,6 +254,7 @@ class TwinNode(Node):
             self.destroy_timer(self._stepper)
             self._stepper = None
         self._meter.clear()
+        self._configure_sensors()
         if not self._dynamic:
             self._heartbeat.reset()     # (a twin in time cancels it: _on_heartbeat)
             return
@@ -229,6 +273,25 @@ class TwinNode(Node):
             return      # the commands step the twin (_serve), no timer
         self._stepper = self.create_timer(step_period(scene.time_step, scene.real_time_factor),
                                           self._on_step)
+
+    def _configure_sensors(self) -> None:
+        """The measured outputs' schedule for the scene's sensor_rate: a twin in time
+        samples its states at that rate of simulated time (SensorSchedule); a static
+        twin publishes them with its control outputs (rate 0) or on a timer at the rate."""
+        rate = self._twin.scene.sensor_rate
+        self._sensor.restart(rate)
+        if self._sensor_timer is not None:
+            self._sensor_timer.cancel()
+            self.destroy_timer(self._sensor_timer)
+            self._sensor_timer = None
+        if not self._dynamic and rate > 0:
+            self._sensor_timer = self.create_timer(1.0 / rate, self._on_sensor)
+
+    def _on_sensor(self) -> None:
+        """A static twin's measured outputs at sensor_rate: the state shown."""
+        with self._lock:
+            if not self._dynamic:
+                self._publish_measured(self._shown, self._state_stamp(self._shown))
 
     def _on_step(self) -> None:
         """Advance the twin by a batch of time_steps (:class:`~dea_twin.ros.timing.Pace`:
@@ -268,7 +331,7 @@ class TwinNode(Node):
                     self._last_solve = state
             else:
                 self._last_solve = state
-            news = self._health.news(kind) or first_failure
+            news = self._health.news(kind) or first_failure or self._taxels_changed()
             self._health.kind = kind
             if news:
                 self._publish_diagnostics(self._last_solve)
@@ -318,8 +381,16 @@ class TwinNode(Node):
             return
         if self._pub_clock is not None:
             self._pub_clock.publish(self._clock_msg(clock=self._stamp(states[-1].t)))
+        # Who listens, asked once a batch (each ask is an rcl call).
+        control = [(p, b) for p, b in self._control if p.get_subscription_count()]
+        measured = [(p, b) for p, b in self._measured if p.get_subscription_count()]
         for state in states:
-            self._publish_control(state, self._stamp(state.t))
+            stamp = self._stamp(state.t)
+            for pub, build in control:
+                pub.publish(build(state, stamp))
+            if measured and self._sensor.due(state.t):
+                for pub, build in measured:
+                    pub.publish(build(state, stamp))
 
     def _stamp(self, t: float):
         """The ROS time of simulated time t [s] (a builtin_interfaces/Time)."""
@@ -501,10 +572,20 @@ class TwinNode(Node):
         return self.get_clock().now().to_msg()
 
     def _publish_control(self, state: State, stamp) -> None:
-        """The control outputs of one state. A topic nobody subscribes to is skipped:
-        building and serialising its message is most of the node's time per state (the
-        State computes capacitance only when asked)."""
+        """The control outputs of one state, and its measured outputs when they are due
+        (sensor_rate 0, or a twin in time at a sample time). A topic nobody subscribes
+        to is skipped: building and serialising its message is most of the node's time
+        per state (the State computes capacitance only when asked)."""
         for pub, build in self._control:
+            if pub.get_subscription_count():
+                pub.publish(build(state, stamp))
+        if self._dynamic or self._sensor_timer is None:
+            if self._sensor.due(state.t):
+                self._publish_measured(state, stamp)
+
+    def _publish_measured(self, state: State, stamp) -> None:
+        """The measured outputs of one state (MODEL.md 12), to the topics listened to."""
+        for pub, build in self._measured:
             if pub.get_subscription_count():
                 pub.publish(build(state, stamp))
 
@@ -523,6 +604,9 @@ class TwinNode(Node):
             twin, health = self._twin, self._health
             values = solve_values(state, self._counters, len(twin.events),
                                   twin.scene.command_interface, health.last_error)
+            self._taxels_changed()
+            values.update(events=len(twin.events),
+                          faults=', '.join(str(f) for f in twin.scene.faults))
             late = None
             if self._dynamic:
                 scene = twin.scene
@@ -539,7 +623,19 @@ class TwinNode(Node):
             level, summary = health.report(late)
         stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(convert.diagnostics(f'{self._fqn}: twin', level, summary,
-                                                   values, stamp, hardware_id=self._fqn))
+                                                   values, stamp, hardware_id=self._fqn,
+                                                   more=self._taxel_msgs))
+
+    def _taxels_changed(self) -> bool:
+        """Bring the taxels' statuses to the twin's time (a static twin: the faults
+        without @); True when they changed (news: a fault appeared, an event came).
+        Costs nothing without faults or new events."""
+        twin = self._twin
+        t = twin.state.t if self._dynamic else None
+        if not self._board.update(twin.scene.faults, twin.events, twin.scene.n, t):
+            return False
+        self._taxel_msgs = convert.taxel_diagnostics(self._fqn, self._board.statuses)
+        return True
 
     @property
     def counters(self) -> Counters:
