@@ -28,11 +28,16 @@ from .topics import TOPICS
 
 # What every rclpy node has on the graph, not the twin's data.
 INFRASTRUCTURE = frozenset({'/rosout', '/parameter_events'})
+# ... except the parameter changes: a scene key set live (a fault injected at a simulated
+# time, MODEL.md 12) is part of the session, so it is in the bag as rosbag2 records it
+# (every node's events on the one global topic; ParameterEvent.node says whose).
+PARAMETER_EVENTS = {'/parameter_events': 'rcl_interfaces/msg/ParameterEvent'}
 
 
 def default_topics(node: str = '/dea_twin') -> dict[str, str]:
-    """{absolute topic: type} of everything the twin node ``node`` publishes and subscribes."""
-    return {t.resolve(node): t.type for t in TOPICS}
+    """{absolute topic: type} of everything the twin node ``node`` publishes and
+    subscribes, and the parameter events."""
+    return {**{t.resolve(node): t.type for t in TOPICS}, **PARAMETER_EVENTS}
 
 
 def message_class(type_name: str) -> Any:

@@ -248,4 +248,4 @@ def test_default_topics_follow_the_twins_remaps(procs, probe, tmp_path):
     counts = {c.topic: c.count for c in summarize(out).channels}
     assert counts.get('/custom/strokes', 0) >= 2, counts
     assert '/dea_twin/strokes' not in counts
-    assert not {'/rosout', '/parameter_events'} & set(counts)
+    assert '/rosout' not in counts     # (the parameter events are recorded: test_measured.py)
