@@ -2,6 +2,7 @@
 
     python -m dea_twin.ros.controller [--node /dea_twin] [--subscribers 2] [--hold 0.4]
     python -m dea_twin.ros.controller --step 4000,0,0 [--hold 0.3]   # a twin in time
+    python -m dea_twin.ros.controller --step 4000,0,0 --measured     # ... as its sensors read it
 
 It waits until the twin (and, with ``--subscribers 2``, a recorder) has matched
 its command publishers, runs the script and prints one table row per step: the
@@ -9,7 +10,11 @@ command and the strokes the twin reported at the end of the step. With ``--step`
 it sends one voltage step to a twin in time (``dynamics`` not static) and prints the
 strokes of its ``~/joint_states`` against their simulated time stamps, one row per
 step the twin published (it publishes every step: ``--every S`` thins the rows to one
-per S seconds of simulated time), so the ringing shows.
+per S seconds of simulated time), so the ringing shows. With ``--measured`` it reads
+what a controller on the rig would: the measured strokes and capacitances
+(``~/measured/joint_states``, ``~/measured/capacitance_stamped``: the sensors' noise,
+bias and drift, and the faults' readings, at ``sensor_rate``; MODEL.md 12), printed beside
+the exact strokes of the same stamps.
 """
 
 from __future__ import annotations
@@ -72,9 +77,18 @@ class ScriptedController(Node):
         self.joints: list[tuple[float, list[float]]] = []   # (stamp [s], strokes [m])
         self.create_subscription(JointState, f'{node}/joint_states', self._on_joints,
                                  EVERY_STEP_QOS)
+        self.step_time = 0.0        # [s], the stamp of the state before the last step
+        # The measured outputs, by stamp [s]: strokes [m] and capacitances [F].
+        self.measured: dict[str, dict[float, list[float]]] = {'strokes': {}, 'capacitance': {}}
+        for key, topic in (('strokes', 'measured/joint_states'),
+                           ('capacitance', 'measured/capacitance_stamped')):
+            self.create_subscription(
+                JointState, f'{node}/{topic}',
+                lambda msg, box=self.measured[key]: box.__setitem__(_stamp(msg), list(msg.position)),
+                EVERY_STEP_QOS)
 
     def _on_joints(self, msg: JointState) -> None:
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        stamp = _stamp(msg)
         if not self.joints or stamp > self.joints[-1][0]:     # a static twin's heartbeat repeats one
             self.joints.append((stamp, list(msg.position)))
 
@@ -111,9 +125,48 @@ class ScriptedController(Node):
         published during ``hold`` seconds, by their simulated time stamps."""
         self.spin_for(0.2)
         t0 = self.joints[-1][0] if self.joints else 0.0
+        self.step_time = t0         # [s], the stamp the step is measured from
         self.pub_voltage.publish(array_msg(voltage))
         self.spin_for(hold)
         return [(t - t0, s) for t, s in self.joints if t > t0]
+
+
+def measured_response(node: ScriptedController, samples: list[tuple[float, list[float]]]
+                      ) -> list[tuple[float, list[float], list[float], list[float]]]:
+    """(time after the step [s], measured strokes [m], exact strokes [m], measured
+    capacitances [F]) of every measured sample of the step response ``samples`` (from
+    :meth:`ScriptedController.step_response`), matched by stamp."""
+    t0 = node.step_time
+    exact = {round(t, 9): s for t, s in samples}
+    strokes, caps = node.measured['strokes'], node.measured['capacitance']
+    return [(t - t0, strokes[t], exact[round(t - t0, 9)], caps[t])
+            for t in sorted(strokes) if t > t0 and t in caps and round(t - t0, 9) in exact]
+
+
+def format_measured(rows: list[tuple[float, list[float], list[float], list[float]]],
+                    every: float = 0.0) -> str:
+    """One row per measured sample (or with ``every`` > 0 at most one per ``every``
+    seconds of simulated time): the measured and exact strokes [µm] and the measured
+    capacitances [pF] of each taxel."""
+    if not rows:
+        return 'no measured samples after the step (is the twin in time, its sensor_rate set?)'
+    n = len(rows[0][1])
+    cols = [f'{w} {i + 1}' for i in range(n) for w in ('meas', 'exact')]
+    head = (f"{'t [ms]':>8} " + ' '.join(f'{c + " [µm]":>14}' for c in cols) + ' '
+            + ' '.join(f'{"C " + str(i + 1) + " [pF]":>12}' for i in range(n)))
+    lines, next_t = [head, '-' * len(head)], 0.0
+    for t, meas, exact, cap in rows:
+        if t < next_t:
+            continue
+        next_t = t + every
+        pairs = [x for i in range(n) for x in (meas[i], exact[i])]
+        lines.append(f'{t * 1e3:>8.1f} ' + ' '.join(f'{x * 1e6:>14.4f}' for x in pairs) + ' '
+                     + ' '.join(f'{c * 1e12:>12.4f}' for c in cap))
+    return '\n'.join(lines)
+
+
+def _stamp(msg: JointState) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
 def format_response(samples: list[tuple[float, list[float]]], every: float = 0.0) -> str:
@@ -156,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--timeout', type=float, default=20.0)
     p.add_argument('--step', metavar='V1,V2,...',
                    help='send this voltage step [V] to a twin in time and print its response')
+    p.add_argument('--measured', action='store_true',
+                   help='with --step: print the measured strokes and capacitances (the '
+                        "twin's sensors, at its sensor_rate) beside the exact strokes")
     p.add_argument('--every', type=float, default=0.0, metavar='S',
                    help='with --step: a row every S seconds of simulated time (default: '
                         'every step the twin published)')
@@ -168,6 +224,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f'controller: --step {shown(args.step, 80)}: expected comma-separated volts',
                   file=sys.stderr)
             return 2
+    if args.measured and step is None:
+        print('controller: --measured reads a step response: give --step V1,V2,...',
+              file=sys.stderr)
+        return 2
     if not args.every >= 0:
         print(f'controller: --every {args.every!r}: must be >= 0 seconds', file=sys.stderr)
         return 2
@@ -181,7 +241,10 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 1
         if step is not None:
-            print(format_response(node.step_response(step, args.hold), args.every), flush=True)
+            samples = node.step_response(step, args.hold)
+            text = (format_measured(measured_response(node, samples), args.every)
+                    if args.measured else format_response(samples, args.every))
+            print(text, flush=True)
         else:
             steps = node.run(script(args.taxels, args.max_voltage), args.hold)
             print(format_table(steps), flush=True)
