@@ -602,7 +602,7 @@ class TwinNode(Node):
         time that falls behind the factor asked says so (and logs it)."""
         with self._lock:
             twin, health = self._twin, self._health
-            values = solve_values(state, self._counters, len(twin.events),
+            values = solve_values(state, self._counters, len(twin.snap_throughs),
                                   twin.scene.command_interface, health.last_error)
             self._taxels_changed()
             values.update(events=len(twin.events),
