@@ -126,6 +126,7 @@ class TwinNode(Node):
             (pub('~/measured/capacitance_stamped', JointState),
              lambda st, stamp: convert.stamped_values(st.measured_capacitance, stamp)),
         )
+        self._sensor_listeners: list = []    # the measured outputs listened to (_listen)
         self._view = ((pub('~/spacer_poses', PoseArray), convert.pose_array),
                       (pub('~/markers', MarkerArray), convert.markers))
         self._pub_clock = None      # the twin as the clock source
@@ -381,9 +382,11 @@ class TwinNode(Node):
             return
         if self._pub_clock is not None:
             self._pub_clock.publish(self._clock_msg(clock=self._stamp(states[-1].t)))
-        # Who listens, asked once a batch (each ask is an rcl call).
+        # Who listens, asked once a batch (each ask is an rcl call); the measured
+        # outputs' listeners are asked at the view rate (_on_view), so they add no call
+        # to a step.
         control = [(p, b) for p, b in self._control if p.get_subscription_count()]
-        measured = [(p, b) for p, b in self._measured if p.get_subscription_count()]
+        measured = self._sensor_listeners
         for state in states:
             stamp = self._stamp(state.t)
             for pub, build in control:
@@ -546,6 +549,7 @@ class TwinNode(Node):
         rules here, on the state about to be viewed (_advance leaves them out: a step
         costs less than the check), so a non-physical state is flagged, never plain."""
         with self._lock:
+            self._listen()
             state = self._shown
             health = self._health
             if self._dynamic and health.kind == 'verified' and not physical(state)[0]:
@@ -579,15 +583,20 @@ class TwinNode(Node):
         for pub, build in self._control:
             if pub.get_subscription_count():
                 pub.publish(build(state, stamp))
-        if self._dynamic or self._sensor_timer is None:
+        if self._sensor_listeners and (self._dynamic or self._sensor_timer is None):
             if self._sensor.due(state.t):
                 self._publish_measured(state, stamp)
 
     def _publish_measured(self, state: State, stamp) -> None:
         """The measured outputs of one state (MODEL.md 12), to the topics listened to."""
-        for pub, build in self._measured:
-            if pub.get_subscription_count():
-                pub.publish(build(state, stamp))
+        for pub, build in self._sensor_listeners:
+            pub.publish(build(state, stamp))
+
+    def _listen(self) -> None:
+        """Which measured outputs have subscribers, asked at the view rate (a subscriber
+        that joins gets them from the next view tick on, at most 1 / view_rate later),
+        so the measured outputs add no rcl call to a step or a solve nobody reads."""
+        self._sensor_listeners = [(p, b) for p, b in self._measured if p.get_subscription_count()]
 
     def _publish_state(self, state: State, diagnostics: bool = True) -> None:
         """Publish a state (verified, or an approximation flagged in the diagnostics) on
