@@ -391,7 +391,9 @@ class TwinNode(Node):
             stamp = self._stamp(state.t)
             for pub, build in control:
                 pub.publish(build(state, stamp))
-            if measured and self._sensor.due(state.t):
+            # (the schedule sees every state, listened to or not: the samples stay on
+            # the k / sensor_rate grid when a subscriber joins)
+            if self._sensor.due(state.t) and measured:
                 for pub, build in measured:
                     pub.publish(build(state, stamp))
 
@@ -583,9 +585,9 @@ class TwinNode(Node):
         for pub, build in self._control:
             if pub.get_subscription_count():
                 pub.publish(build(state, stamp))
-        if self._sensor_listeners and (self._dynamic or self._sensor_timer is None):
-            if self._sensor.due(state.t):
-                self._publish_measured(state, stamp)
+        if ((self._dynamic or self._sensor_timer is None) and self._sensor.due(state.t)
+                and self._sensor_listeners):
+            self._publish_measured(state, stamp)
 
     def _publish_measured(self, state: State, stamp) -> None:
         """The measured outputs of one state (MODEL.md 12), to the topics listened to."""
