@@ -156,7 +156,7 @@ def format_measured(rows: list[tuple[float, list[float], list[float], list[float
             + ' '.join(f'{"C " + str(i + 1) + " [pF]":>12}' for i in range(n)))
     lines, next_t = [head, '-' * len(head)], 0.0
     for t, meas, exact, cap in rows:
-        if t < next_t:
+        if t < next_t - 1e-9:      # (stamps differ from the multiple by rounding)
             continue
         next_t = t + every
         pairs = [x for i in range(n) for x in (meas[i], exact[i])]
