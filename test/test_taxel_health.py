@@ -180,3 +180,13 @@ def test_faults_is_a_string_array_parameter_written_as_texts_and_read_back():
         'ros__parameters']
     assert Scene.from_params(block) == Scene.from_params(
         {'faults': ['open:2', 'short:1@0.5'], 'capacitance_noise': 1e-14, 'noise_seed': 7})
+
+
+def test_a_static_twin_refuses_a_sensor_rate_its_timer_cannot_keep():
+    from dea_twin.model.errors import SceneError
+    params.check_node_scene(Scene.from_params({'sensor_rate': 1000.0}), False)
+    with pytest.raises(SceneError, match=r"'sensor_rate': value 5000.0 Hz is outside a static"):
+        params.check_node_scene(Scene.from_params({'sensor_rate': 5000.0}), False)
+    # a twin in time samples its states: any rate of the key's bounds
+    params.check_node_scene(Scene.from_params({'sensor_rate': 5000.0, 'dynamics': 'inertial',
+                                               'electrode_resistance': 1e6}), False)

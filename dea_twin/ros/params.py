@@ -102,12 +102,20 @@ def check_node_scene(scene: Scene, use_sim_time: bool) -> None:
     - the heartbeat timer can be made (:func:`heartbeat_period`);
     - the step timer can be made (time_step / real_time_factor, :func:`timing.step_period`);
     - publish_clock excludes use_sim_time (the twin would wait for its own clock);
+    - a static twin's sensor timer can be made and kept (sensor_rate within the
+      heartbeat's range; a twin in time samples its states at any rate);
     - the dynamics level can step the scene (:func:`dea_twin.model.response.check_dynamics`:
       'inertial' with a lumped mass of 0 made every step fail).
     Pure: builds nothing, changes nothing.
     """
     heartbeat_period(scene.publish_rate)
     step_period(scene.time_step, scene.real_time_factor)
+    if scene.dynamics == 'static' and scene.sensor_rate > 0:
+        lo, hi = PUBLISH_RATE_RANGE
+        if not lo <= scene.sensor_rate <= hi:
+            raise SceneError(f"scene key 'sensor_rate': value {scene.sensor_rate!r} Hz is "
+                             f"outside a static twin's timer range [{lo:g}, {hi:g}] Hz (a "
+                             'twin in time samples its states at any rate)')
     if scene.publish_clock and use_sim_time:
         raise SceneError('publish_clock and use_sim_time exclude each other: the twin '
                          'would wait for the clock it publishes')
