@@ -190,3 +190,15 @@ def test_a_static_twin_refuses_a_sensor_rate_its_timer_cannot_keep():
     # a twin in time samples its states: any rate of the key's bounds
     params.check_node_scene(Scene.from_params({'sensor_rate': 5000.0, 'dynamics': 'inertial',
                                                'electrode_resistance': 1e6}), False)
+
+
+def test_plot_and_fit_keep_the_measured_topics_apart_from_the_exact_ones():
+    from dea_twin.recording.reader import RecordedMessage
+    name = lambda topic: RecordedMessage(topic, 'std_msgs/msg/Float64MultiArray', b'', 0, 0, 0,  # noqa: E731
+                                         b'').output_name
+    assert name('/dea_twin/strokes') == 'strokes'
+    assert name('/left/dea_twin/strokes_stamped') == 'strokes_stamped'
+    assert name('/dea_twin/measured/strokes') == 'measured/strokes'
+    assert name('/left/dea_twin/measured/capacitance_stamped') == 'measured/capacitance_stamped'
+    assert name('/a/measured_x/strokes') == 'strokes'
+    assert name('/measured') == 'measured'
