@@ -91,7 +91,7 @@ def test_several_conditions_take_the_worst_level_and_are_all_named_in_time_order
 
 
 def test_the_board_rebuilds_only_on_change_and_says_when():
-    n = 10_000
+    n = th.MAX_TAXEL_STATUSES
     board = th.TaxelBoard()
     assert board.update((), (), n, 0.0) is True           # the first build
     assert board.built == 1 and len(board.statuses) == n
@@ -110,6 +110,29 @@ def test_the_board_rebuilds_only_on_change_and_says_when():
     assert dict(board.statuses[8].values)['events'] == '1'
     assert board.update((), events, n, 0.7) is True         # the fault was cleared
     assert board.statuses[6].level == 'OK'
+
+
+def test_a_large_array_gets_one_status_for_all_and_one_per_taxel_not_ok():
+    n, limit = 10_000, th.MAX_TAXEL_STATUSES
+    faults = parse_faults(['stuck:3', 'short:9000@0.2'], n)
+    events = (Event(0.1, 42, 'pull_in'),)
+    got = th.board_statuses(faults, events, n, t=0.5)
+    every, rest = got[0], got[1:]
+    assert every.hardware_id == 'taxels' and every.level == 'ERROR'
+    assert every.message == f'{n - 2} of {n} taxels OK, 2 with a condition'
+    assert dict(every.values) == {'taxels': str(n), 'ok': str(n - 2), 'with_conditions': '2',
+                                  'events': '1'}
+    assert [(s.taxel, s.level) for s in rest] == [(3, 'WARN'), (42, 'OK'), (9000, 'ERROR')]
+    assert rest[2].hardware_id == 'taxel 9000' and rest[2].message == 'short (since 0.2 s)'
+    assert th.board_statuses(faults, events, n, t=0.1)[0].level == 'WARN'   # short not yet
+    assert [s.taxel for s in th.board_statuses((), (), n, 0.0)] == [0]       # all OK: one
+    many = parse_faults([f'open:{i}' for i in range(1, 2 * limit + 1)], n)
+    got = th.board_statuses(many, (), n, t=None)
+    assert len(got) == 1 + limit and got[-1].taxel == limit
+    assert got[0].message.endswith(f'the first {limit} of {2 * limit} with a condition or '
+                                   'an event named')
+    # up to the limit, one status per taxel
+    assert len(th.board_statuses((), (), limit, 0.0)) == limit
 
 
 # -- the measured outputs' schedule ------------------------------------------------

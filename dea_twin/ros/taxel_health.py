@@ -14,8 +14,14 @@ A condition is a scene fault in force at the twin's time (``Fault.in_force``; a 
 twin: the faults without ``@``) or a breakdown event at or before it (``Twin.events``: a
 breakdown leaves the taxel shorted from then on). The other events (a fault appearing,
 a pull-in) are counted per taxel, not conditions. :class:`TaxelBoard` keeps the
-statuses and rebuilds them only when the conditions or the events change, so a
-/diagnostics message of a large array costs its statuses once, not every second.
+statuses and rebuilds them only when the conditions or the events change.
+
+An array of more than MAX_TAXEL_STATUSES taxels gets one status for all of them first
+(``NODE: taxels``: how many are OK, how many have a condition, at the worst level), then
+one status for each taxel with a condition or an event, at most MAX_TAXEL_STATUSES of
+them (:func:`board_statuses`): a DiagnosticArray of 10 000 statuses every second would
+cost the executor more than the steps it holds up (rclpy converts every field in
+Python), and a monitor wants the taxels that are not OK.
 """
 
 from __future__ import annotations
@@ -31,6 +37,9 @@ CONDITION_LEVELS = {'open': 'ERROR', 'short': 'ERROR', 'breakdown': 'ERROR',
 LEVEL_RANK = {'OK': 0, 'WARN': 1, 'ERROR': 2}
 # Events that leave a lasting condition (the others are only counted).
 LASTING_EVENTS = frozenset({'breakdown'})
+# Up to this many taxels, one status each; beyond, a status for all and one for each
+# taxel with a condition or an event, at most this many (board_statuses).
+MAX_TAXEL_STATUSES = 100
 
 
 @dataclass(frozen=True, order=True)
@@ -55,11 +64,12 @@ class TaxelStatus:
     level: str
     message: str
     values: tuple[tuple[str, str], ...]
+    what: str = ''      # the hardware_id when not 'taxel i' (the status for all: 'taxels')
 
     @property
     def hardware_id(self) -> str:
         """'taxel 2': what the status is about (the status name adds the node's)."""
-        return f'taxel {self.taxel}'
+        return self.what or f'taxel {self.taxel}'
 
 
 def conditions(faults: Sequence[Fault], events: Sequence[Event], n: int,
@@ -108,6 +118,32 @@ def taxel_statuses(faults: Sequence[Fault], events: Sequence[Event], n: int,
     return tuple(taxel_status(i, conds.get(i, ()), by_taxel.get(i, ())) for i in range(1, n + 1))
 
 
+def board_statuses(faults: Sequence[Fault], events: Sequence[Event], n: int,
+                   t: float | None, limit: int = MAX_TAXEL_STATUSES) -> tuple[TaxelStatus, ...]:
+    """What /diagnostics says of the taxels: every taxel's status (n <= ``limit``), or
+    the status for all ('taxels') followed by those of the taxels with a condition or
+    an event, the first ``limit`` of them."""
+    if n <= limit:
+        return taxel_statuses(faults, events, n, t)
+    conds = conditions(faults, events, n, t)
+    by_taxel: dict[int, list[Event]] = {}
+    for e in events:
+        if 1 <= e.taxel <= n and (t is None or e.time <= t):
+            by_taxel.setdefault(e.taxel, []).append(e)
+    marked = sorted(set(conds) | set(by_taxel))
+    level = max((level_of(c) for c in conds.values()), key=LEVEL_RANK.__getitem__,
+                default='OK')
+    named = (f', the first {limit} of {len(marked)} with a condition or an event named'
+             if len(marked) > limit else '')
+    every = TaxelStatus(0, level, f'{n - len(conds)} of {n} taxels OK, {len(conds)} with a '
+                                  f'condition{named}',
+                        (('taxels', str(n)), ('ok', str(n - len(conds))),
+                         ('with_conditions', str(len(conds))),
+                         ('events', str(sum(len(v) for v in by_taxel.values())))), 'taxels')
+    return (every, *(taxel_status(i, conds.get(i, ()), by_taxel.get(i, ()))
+                     for i in marked[:limit]))
+
+
 class TaxelBoard:
     """The per-taxel statuses of one twin, rebuilt only when they can have changed: when
     the set of conditions in force or the number of events differs from the last build.
@@ -128,6 +164,6 @@ class TaxelBoard:
             return False
         old = self.statuses
         self._key = key
-        self.statuses = taxel_statuses(faults, events, n, t)
+        self.statuses = board_statuses(faults, events, n, t)
         self.built += 1
         return self.statuses != old
