@@ -183,10 +183,11 @@ def test_faults_parameter_takes_texts_and_empty_lists_and_refuses_bad_entries(pr
                                                                               tmp_path):
     procs.twin()
     strokes = probe.sub(Float64MultiArray, '/dea_twin/strokes', STATE_QOS)
+    measured = probe.sub(Float64MultiArray, '/dea_twin/measured/capacitance', EVERY)
     diag = probe.sub(DiagnosticArray, '/diagnostics', EVERY)
     setp = probe.node.create_client(SetParameters, '/dea_twin/set_parameters')
     getp = probe.node.create_client(GetParameters, '/dea_twin/get_parameters')
-    probe.wait_for(lambda: strokes and diag, timeout=60, what='the twin')
+    probe.wait_for(lambda: strokes and diag and measured, timeout=60, what='the twin')
     assert _get_faults(probe, getp) == (ParameterType.PARAMETER_STRING_ARRAY, [])
 
     res = _set(probe, setp, Parameter('faults', value=['open:2']))
@@ -224,6 +225,21 @@ def test_faults_parameter_takes_texts_and_empty_lists_and_refuses_bad_entries(pr
                                         ['sensor_dropout:3'])
     probe.wait_for(lambda: _taxels(diag[-1])[3].level == DiagnosticStatus.WARN, timeout=10,
                    what='taxel 3 WARN')
+    # the other keys of MODEL.md 12 are live too, each refusal one line
+    for name, value, named in (('amplifier_bits', 64, 'amplifier_bits'),
+                               ('capacitance_noise', float('nan'), 'capacitance_noise'),
+                               ('amplifier_current_limit', 1e-3, 'electrode_resistance'),
+                               ('sensor_rate', 5000.0, "static twin's timer range")):
+        bad = _set(probe, setp, Parameter(name, value=value))
+        assert not bad.successful and named in bad.reason, (name, bad.reason)
+        assert '\n' not in bad.reason
+    res = _set(probe, setp, Parameter('sensor_rate', value=50.0))
+    assert res.successful, res.reason
+    # a static twin's measured outputs then go on a 50 Hz timer (the heartbeat is 10 Hz)
+    probe.spin_for(0.5)
+    k = len(measured)
+    probe.spin_for(1.0)
+    assert 20 <= len(measured) - k <= 60, len(measured) - k
     n = len(strokes)
     probe.wait_for(lambda: len(strokes) > n + 2, timeout=10, what='the heartbeat goes on')
 
