@@ -114,6 +114,14 @@ def test_activation_interface_and_stdout(capsys, scene_file):
                                                                                    'max': 1.0}
     params = {p.get('name'): p.text for p in robot.find('ros2_control/hardware').findall('param')}
     assert params['joint_commands_topic'] == '/dea_twin/taxel_commands'
+    assert params['joint_states_topic'] == '/dea_twin/joint_states'
+    # --measured: the bridge reads the sensors (MODEL.md 12), the commands unchanged
+    code, out, _ = urdf(capsys, str(scene_file), '--measured', '--node', '/left/dea_twin')
+    assert code == 0
+    robot = ET.fromstring(out)
+    params = {p.get('name'): p.text for p in robot.find('ros2_control/hardware').findall('param')}
+    assert params['joint_states_topic'] == '/left/dea_twin/measured/joint_states'
+    assert params['joint_commands_topic'] == '/left/dea_twin/taxel_commands'
 
 
 def test_topics_are_the_nodes():
@@ -123,6 +131,8 @@ def test_topics_are_the_nodes():
     assert TOPIC_BY_NAME['~/taxel_commands'].resolve('/a/b') == f'/a/b/{COMMANDS_TOPIC}'
     assert TOPIC_BY_NAME['~/joint_states'].resolve('/a/b') == f'/a/b/{STATES_TOPIC}'
     assert TOPIC_BY_NAME['~/joint_states'].direction == 'out'
+    from dea_twin.cli.urdf import MEASURED_STATES_TOPIC
+    assert TOPIC_BY_NAME['~/measured/joint_states'].resolve('/a/b') == f'/a/b/{MEASURED_STATES_TOPIC}'
 
 
 @pytest.mark.parametrize('case', ['missing', 'bad_value', 'bad_node', 'bad_output'])

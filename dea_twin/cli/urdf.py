@@ -41,6 +41,8 @@ from .common import add_scene_arguments, scene_from_args
 PLUGIN = 'topic_based_ros2_control/TopicBasedSystem'
 # The node's topics the bridge talks to (relative names of dea_twin/ros/topics.py).
 COMMANDS_TOPIC, STATES_TOPIC = 'taxel_commands', 'joint_states'
+# With --measured the bridge reads the sensors (MODEL.md 12): position = measured stroke.
+MEASURED_STATES_TOPIC = 'measured/joint_states'
 FRAME_ID = 'dea_array'
 # The bridge publishes a command only when its position commands differ from the
 # position states by more than this threshold (default 1e-5). Here a state's position
@@ -144,7 +146,7 @@ def _g(x: float) -> str:
     return repr(float(x))
 
 
-def build_urdf(twin: Twin, node: str = '/' + NODE_NAME) -> ET.Element:
+def build_urdf(twin: Twin, node: str = '/' + NODE_NAME, measured: bool = False) -> ET.Element:
     """The <robot> element for a twin; ``node`` is the twin's fully qualified name."""
     scene = twin.scene
     limits = joint_limits(twin)
@@ -176,7 +178,8 @@ def build_urdf(twin: Twin, node: str = '/' + NODE_NAME) -> ET.Element:
     hardware = ET.SubElement(control, 'hardware')
     ET.SubElement(hardware, 'plugin').text = PLUGIN
     for name, value in (('joint_commands_topic', f'{prefix}/{COMMANDS_TOPIC}'),
-                        ('joint_states_topic', f'{prefix}/{STATES_TOPIC}'),
+                        ('joint_states_topic',
+                         f'{prefix}/{MEASURED_STATES_TOPIC if measured else STATES_TOPIC}'),
                         ('trigger_joint_command_threshold', str(BRIDGE_THRESHOLD))):
         ET.SubElement(hardware, 'param', name=name).text = value
     low, high = ((0.0, scene.max_voltage) if interface == 'effort' else (0.0, 1.0))
@@ -200,6 +203,9 @@ def to_text(robot: ET.Element) -> str:
 def add_parser(p: argparse.ArgumentParser) -> None:
     add_scene_arguments(p)
     p.add_argument('-o', '--output', metavar='FILE', help='write the URDF here (default: stdout)')
+    p.add_argument('--measured', action='store_true',
+                   help='the bridge reads the measured strokes (NODE/measured/joint_states, '
+                        "the twin's sensors) instead of the exact ones")
     # --node (from add_scene_arguments) also names the bridge's topics:
     # NODE/taxel_commands and NODE/joint_states.
 
@@ -217,7 +223,7 @@ def _check_node(name: str) -> str:
 def run(args: argparse.Namespace) -> int:
     node = _check_node(getattr(args, 'node', '/' + NODE_NAME))
     twin = Twin(scene_from_args(args))
-    text = to_text(build_urdf(twin, node))
+    text = to_text(build_urdf(twin, node, measured=bool(getattr(args, 'measured', False))))
     if args.output is None:
         sys.stdout.write(text)
         return 0
