@@ -262,22 +262,35 @@ def schemes_fixed_step(steps=(2e-5, 1e-5, 5e-6)) -> list[dict]:
     return records
 
 
-def step_response_time(repeats: int = 7) -> dict:
+# The hardware of MODEL.md 12 in the step response's rows (issue 22's speed target): the
+# sensors alone, and everything a rig has (the amplifier's delay, slew and bits too).
+NOISE_KEYS = {'capacitance_noise': 2e-13, 'capacitance_drift': 1e-13,
+              'capacitance_drift_time': 0.02, 'stroke_noise': 1e-7, 'noise_seed': 7}
+HARDWARE_KEYS = dict(NOISE_KEYS, amplifier_delay=2e-4, amplifier_slew_rate=5e5,
+                     amplifier_bits=12)
+
+
+def step_response_time(repeats: int = 7, keys: dict | None = None) -> dict:
     """The whole ``Twin.simulate`` of the 50 ms step response (N = 3, the dynamic scene,
     taxel 2 to 3 kV, 51 output times) at the scene's default rtol: the best of
     ``repeats`` calls from the reference state [s] (the static stroke of the command,
-    which rtol is relative to, is computed once per command and kept)."""
-    twin = _step_twin()
+    which rtol is relative to, is computed once per command and kept). keys: scene keys
+    to change (e.g. :data:`NOISE_KEYS`); a twin with hardware starts each call from
+    ``Twin.reset`` (the reference at its current time: its sensor stream runs forward)."""
+    twin = _step_twin(keys)
     u = np.array([0.0, 3000.0, 0.0])
     t = np.linspace(0, 0.05, 51)
     best, traj = np.inf, None
     for _ in range(repeats):
-        twin.state = twin.reference
+        if twin.hardware.active:
+            twin.reset()
+        else:
+            twin.state = twin.reference
         t0 = time.perf_counter()
         traj = twin.simulate(t, voltage=u)
         best = min(best, time.perf_counter() - t0)
     return {'wall_s': best, 'integrator_s': traj.wall_time, 'rtol': traj.rtol,
-            'steps': traj.steps, 'ok': bool(traj.ok)}
+            'steps': traj.steps, 'ok': bool(traj.ok), 'keys': dict(keys or {})}
 
 
 def advance_rate(time_steps=(1e-3, 1e-4), seconds: float = 1.0) -> list[dict]:
@@ -393,6 +406,8 @@ def measure(quick: bool = False, output: str | None = None, ros: bool = True) ->
     (:func:`node_rates`)."""
     rec = {'work_precision': work_precision(repeats=2 if quick else 3, quick=quick),
            'step_response': step_response_time(),
+           'step_response_noise': step_response_time(keys=NOISE_KEYS),
+           'step_response_hardware': step_response_time(keys=HARDWARE_KEYS),
            'real_time_factor': real_time_factor((3, 100) if quick else (3, 100, 1000)),
            'advance': advance_rate(seconds=0.2 if quick else 1.0),
            'node': node_rates(seconds=4.0 if quick else 8.0) if ros else []}
@@ -487,6 +502,15 @@ def targets(rec: dict, default_rtol: float) -> list[dict]:
                 'measured': f"{sr['wall_s'] * 1e3:.2f} ms (rtol {sr['rtol']:g}; integrator "
                             f"{sr['integrator_s'] * 1e3:.2f} ms, {sr['steps']} steps)",
                 'met': bool(sr['ok'] and sr['wall_s'] <= 5e-3)})
+    for name, what in (('step_response_noise', 'the sensors on (noise, drift)'),
+                       ('step_response_hardware', 'the sensors and the amplifier on (delay, '
+                                                  'slew, bits)')):
+        hw = rec.get(name)
+        if hw is not None:
+            out.append({'target': f'the same with {what}: >= 10x real time (issue 22)',
+                        'measured': f"{hw['wall_s'] * 1e3:.2f} ms ({0.05 / hw['wall_s']:.1f}x "
+                                    f"real time, {hw['steps']} steps)",
+                        'met': bool(hw['ok'] and hw['wall_s'] <= 5e-3)})
     ratios = equal_error_ratios(rec['work_precision'])
     at = [r for r in ratios if r['rtol'] == default_rtol]
     have = [r['ratio'] for r in ratios if r['ratio'] is not None]
