@@ -211,6 +211,30 @@ def test_reconfigure_faults_live():
     assert np.allclose(s.stroke, full.stroke, rtol=1e-6, atol=1e-10)
 
 
+def test_a_fault_set_live_in_time_leaves_the_motion_going_on():
+    """A twin in time takes faults set live where it is: the same q, q' and time, and
+    from then on the response of a twin whose scene had the faults from the start (to
+    rounding: a stepper's other step sizes at rtol 1e-8)."""
+    scene = DYN.replace(dynamics_rtol=1e-8)
+    faults = ['short:2@0.03', 'stuck:3@0.025']
+    whole = Twin(scene.replace(faults=faults))
+    expected = whole.simulate(np.linspace(0, 0.05, 51)[1:], voltage=U)
+    twin = Twin(scene)
+    first = twin.simulate(np.linspace(0, 0.02, 21)[1:], voltage=U)
+    moving = twin.state
+    assert np.abs(moving.velocity).max() > 0          # set while it moves
+    s = twin.reconfigure(faults=faults)
+    assert s.t == moving.t and np.array_equal(s.q, moving.q)
+    assert np.array_equal(s.velocity, moving.velocity)
+    rest = twin.simulate(np.linspace(0, 0.03, 31)[1:], voltage=U)
+    got = np.vstack([first.stroke, rest.stroke])
+    assert np.abs(got - expected.stroke).max() < 1e-9 * np.abs(expected.stroke).max() + 1e-13
+    assert twin.events == whole.events == (Event(0.025, 3, 'stuck'), Event(0.03, 2, 'short'))
+    # A fault whose time has passed appears at once, at the twin's time.
+    twin.reconfigure(faults=faults + ['open:1@0.01'])
+    assert twin.events[-1] == Event(twin.state.t, 1, 'open')
+
+
 # -- breakdown in time ------------------------------------------------------------------
 def test_breakdown_is_an_event_where_the_field_reaches_e_b_then_v_is_zero():
     sc = IDEAL.replace(amplifier_slew_rate=1e6)

@@ -36,6 +36,15 @@ from .faults import Event, Fault, FaultMasks, masks
 from .sensors import Sensors, SensorSpec, read_faults
 
 
+HARDWARE_KEYS = frozenset({
+    'amplifier_delay', 'amplifier_slew_rate', 'amplifier_bits', 'amplifier_current_limit',
+    'capacitance_noise', 'capacitance_bias', 'capacitance_drift', 'capacitance_drift_time',
+    'stroke_noise', 'sensor_rate', 'noise_seed', 'faults', 'breakdown_field'})
+"""The scene keys that change the hardware around the array and never the array's own
+physics (its System): a twin in time takes them live where it is, its motion going on
+(``Twin.reconfigure``), as a fault appears on a running rig."""
+
+
 @dataclass(frozen=True)
 class HardwareSpec:
     """The scene's hardware keys (MODEL.md 12) and ``breakdown_field`` [V/m] (MODEL.md 11)."""

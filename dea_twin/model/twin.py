@@ -44,8 +44,8 @@ from .geometry import BLOCK, Q_GY, Geometry
 from .linearize import linearize
 from .modes import Modes, modes
 from .faults import Event
-from .hardware import (HardwareSpec, Memory, dress, fault_events, initial_memory, new_sensors,
-                       static_drive)
+from .hardware import (HARDWARE_KEYS, HardwareSpec, Memory, caught_up, dress, drive_of,
+                       fault_events, initial_memory, new_sensors, static_drive)
 from .hardware_response import state_memory
 from .response import advance, check_dt, failed
 from .sensors import Sensors
@@ -245,9 +245,13 @@ class Twin:
         change walked along :func:`branch.scene_path`); otherwise it is a cold start.
         The new state is an equilibrium at rest at the current simulated time, and the
         twin's clock starts anew on the new System. On any error the twin is left as
-        it was.
+        it was. A twin in time takes a change of hardware keys alone
+        (:data:`~dea_twin.model.hardware.HARDWARE_KEYS`: amplifier, sensors, faults,
+        breakdown field) where it is instead: its motion goes on (:meth:`_rewire`).
         """
         scene = self.scene.replace(**overrides)
+        if overrides and set(overrides) <= HARDWARE_KEYS and scene.dynamics != 'static':
+            return self._rewire(scene)
         old = (self.system, self.options, self.reference, self.state, self._move_scale,
                self.clock, self.hardware, self.sensors)
         old_faults = self.hardware.in_force(self.state.t) if self.hardware.active else set()
@@ -303,6 +307,36 @@ class Twin:
             self.state = dress(replace(self.state, charge=None), self.hardware, self.sensors,
                                memory, drive)
             self._events.extend(fault_events(self.hardware, old_faults, self.state.t))
+        return self.state
+
+    def _rewire(self, scene: Scene) -> State:
+        """Take ``scene``, which differs from the twin's in hardware keys only, without
+        leaving the motion: the same q, q', e, Q and stepper memory at the same time, the
+        amplifier caught up to now under the new keys,
+        the faults the change adds in force now appearing as Events now, those set for a
+        later time at their time (a fault injected live, as on a running rig)."""
+        old = (self.system, self.options, self._move_scale, self.clock, self.hardware,
+               self.sensors)
+        old_faults = self.hardware.in_force(self.state.t) if self.hardware.active else set()
+        try:
+            self._set_scene(scene, self.max_step)
+        except Exception:
+            (self.system, self.options, self._move_scale, self.clock, self.hardware,
+             self.sensors) = old
+            raise
+        geometry = self.system.geometry
+        self.reference = replace(self.reference, geometry=geometry)
+        self.state = replace(self.state, geometry=geometry)
+        if not self.hardware.active:
+            self.state = replace(self.state, amplifier=None, measured=None, hardware=None)
+            return self.state
+        memory = state_memory(self)
+        memory = Memory(caught_up(self.hardware, memory, self.state.t), memory.broken,
+                        memory.command)
+        unpowered = self.hardware.masks(self.state.t, memory.broken).unpowered
+        self.state = dress(self.state, self.hardware, self.sensors, memory,
+                           drive_of(memory.amplifier.output, unpowered))
+        self._events.extend(fault_events(self.hardware, old_faults, self.state.t))
         return self.state
 
     # -- the time response (MODEL.md 10; dea_twin/model/response.py) -------------------

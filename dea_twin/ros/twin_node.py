@@ -219,7 +219,7 @@ class TwinNode(Node):
                                  else bool(self.get_parameter('use_sim_time').value))
                 if not changes:
                     return SetParametersResult(successful=True)
-                state = self._twin.reconfigure(**changes)   # at rest, at the same time
+                state = self._twin.reconfigure(**changes)   # at the same time (Twin.reconfigure)
                 rate = self._twin.scene.publish_rate
             except DeaTwinError as e:
                 text = ' '.join(str(e).split())
