@@ -25,6 +25,19 @@ evaluates V + W exactly, and inside an implicit stage, where e is eliminated
 g k / (1 + b) of rest length l0 + psi_e: the stage's residual is again a gradient and
 its tangent a symmetric band, factorised by the compiled banded Cholesky.
 
+**Materials and electromechanics (MODEL.md 11).** ``membrane_model`` 'neo_hookean',
+'gent' and 'tension_only' and ``electromechanics`` 'maxwell' take another fold
+(:func:`~dea_twin.model.dynamics_kernels.fold_general`): at the current lengths each
+segment's law, its branch and (under 'maxwell') the electrode's tension
+-1/4 v^2 dC/dlbar on each DE segment become one linear spring with the same tension
+and stiffness, so the same compiled kernel gives the exact gradient and Hessian. The
+viscoelastic branch stays linear on top of the law (a standard linear solid whose
+equilibrium spring is the law's strip). Under 'maxwell' there is no stiffness drop and
+the electrode force on the mechanics is +1/2 v^2 dC/dq, v = Q / C(q) (v = u where
+R = 0); its tangent is in :mod:`dea_twin.model.integrator.stage`. The default (linear,
+stiffness drop) takes none of this: :func:`~dea_twin.model.dynamics_kernels.fold`
+checks two flags per call.
+
 The compiled functions are in :mod:`dea_twin.model.dynamics_kernels`; they take the
 named constants record ``P`` of :meth:`DynamicSystem.packed` (:class:`Constants`).
 """
@@ -37,10 +50,10 @@ from functools import cached_property
 import numpy as np
 
 from . import dynamics_kernels as kern
-from .dynamics_kernels import Constants
+from .dynamics_kernels import LAW_CODES, Constants
 from .energy import SceneTerms
 from .errors import SceneError
-from .geometry import BLOCK, Q_GX, Q_GY, Q_TH, Geometry
+from .geometry import BANDWIDTH, BLOCK, Q_GX, Q_GY, Q_TH, Geometry
 from .linalg import band_to_dense
 from .sensing import EPS0, annulus_area
 from .scene import Scene
@@ -104,7 +117,7 @@ class DynamicSystem:
     """The time response's physics of one :class:`~dea_twin.model.system.System`.
 
     Raises SceneError for what the compiled time response does not cover (the
-    'tension_only' membrane or 'bistable' bias laws).
+    'bistable' bias law; 'tension_only' membranes under electromechanics 'maxwell').
     """
 
     def __init__(self, system) -> None:
@@ -114,9 +127,16 @@ class DynamicSystem:
                 and isinstance(getattr(system, 'geometry', None), Geometry)):
             raise TypeError(f'system must be a dea_twin System, got {type(system).__name__}')
         s = system.scene
-        if s.membrane_model != 'linear' or s.bias_model != 'linear':
-            raise SceneError("the time response covers the paper's laws only "
-                             "(membrane_model and bias_model 'linear')")
+        if s.bias_model != 'linear':
+            raise SceneError("the time response covers the linear bias spring only "
+                             "(bias_model 'linear', not 'bistable')")
+        if s.membrane_model == 'tension_only' and s.electromechanics == 'maxwell':
+            raise SceneError("the time response does not cover membrane_model "
+                             "'tension_only' with electromechanics 'maxwell' (a slack DE "
+                             "strip cannot carry the electrode's tension); use "
+                             "'neo_hookean', 'gent' or 'linear'")
+        self.law = s.membrane_model
+        self.maxwell = s.electromechanics == 'maxwell'
         self.system = system
         self.scene = s
         self.geometry = system.geometry
@@ -154,7 +174,10 @@ class DynamicSystem:
             has_frame=terms.k_frame is not None, has_gravity=terms.gravity_gradient is not None,
             mass=self.mass, damping=self.damping, alpha=self.alpha, gk=self.gk, tau=self.tau,
             R=self.R, V_full=float(s.full_activation_voltage), drop=float(s.activation_drop),
-            capk=self.capk, s=f(sc.s), e_ref=float(sc.energy))
+            capk=self.capk, s=f(sc.s), e_ref=float(sc.energy), law=LAW_CODES[s.membrane_model],
+            lock=f([s.silicone_locking, s.de_locking, s.de_locking, s.silicone_locking],
+                   dtype=float),
+            maxwell=self.maxwell)
 
     # -- constant matrices ---------------------------------------------------------
     def _mass(self) -> np.ndarray:
@@ -214,12 +237,27 @@ class DynamicSystem:
     def activation(self, v: np.ndarray) -> np.ndarray:
         return (np.asarray(v, dtype=float) / self.scene.full_activation_voltage) ** 2
 
+    @property
+    def paper_laws(self) -> bool:
+        """The paper's laws and coupling (linear membranes, the stiffness drop): the
+        default, whose compiled paths take none of the branches of MODEL.md 11."""
+        return self.law == 'linear' and not self.maxwell
+
+    def elastic(self, a: np.ndarray) -> np.ndarray:
+        """(N, 5) [N/m] the elastic stiffnesses at activations a (N,): the DE columns
+        k_DE (1 - s a) under the stiffness drop, unscaled under 'maxwell'."""
+        k = self.k0.copy()
+        if not self.maxwell:
+            k[:, 1:3] *= (1.0 - self.scene.activation_drop * np.asarray(a, float))[:, None]
+        return k
+
     def folded(self, a: np.ndarray, e: np.ndarray, b: np.ndarray | float = 0.0):
         """(k, l0), each (N, 5): V at activations a plus the branches at elongations e
         folded into one spring per segment; b = c / tau inside an implicit stage (0: the
-        instantaneous branch, e held). The constant left out is in :meth:`potential`."""
-        k = self.k0.copy()
-        k[:, 1:3] *= (1.0 - self.scene.activation_drop * np.asarray(a, float))[:, None]
+        instantaneous branch, e held). The constant left out is in :meth:`potential`.
+        The paper's linear springs only (a law's strip does not fold with its branch
+        into one strip; the compiled stage folds at the current lengths instead)."""
+        k = self.elastic(a)
         kb = self.gk / (1.0 + b)
         l0 = self.l0.copy()
         kk = k[:, :4] + kb
@@ -231,15 +269,23 @@ class DynamicSystem:
 
     def energy(self, a: np.ndarray, e: np.ndarray):
         """The :class:`~dea_twin.model.energy.Energy` of V + W (less a constant) in q at
-        activations a (N,) and branch elongations e (N, 4), e held."""
+        activations a (N,) and branch elongations e (N, 4), e held. SceneError under
+        'maxwell' (that Energy has no electrode term) and for a law other than 'linear'
+        with a branch (a law's strip and its branch are not one strip)."""
         from .energy import Energy
+        if self.maxwell:
+            raise SceneError("DynamicSystem.energy covers the stiffness drop only, not "
+                             "electromechanics 'maxwell'")
+        if self.law != 'linear' and self.has_branches:
+            raise SceneError(f"DynamicSystem.energy: membrane_model '{self.law}' with a "
+                             'relaxation branch is not one Energy')
         k, l0 = self.folded(a, e)
         return Energy(self.geometry, k[:, 1:3], stiffness=k, rest_length=l0)
 
     def potential(self, q: np.ndarray, a: np.ndarray, e: np.ndarray) -> float:
-        """V(q; a) + W(q, e) [J] (MODEL.md 3 and 10)."""
-        k = self.k0.copy()
-        k[:, 1:3] *= (1.0 - self.scene.activation_drop * np.asarray(a, float))[:, None]
+        """V(q; a) + W(q, e) [J] (MODEL.md 3 and 10; under 'maxwell' V does not depend on
+        a, the electrode's part being its own)."""
+        k = self.elastic(a)
         return float(kern.potential(np.ascontiguousarray(q, dtype=float), k,
                                     np.ascontiguousarray(e, dtype=float), self._packed))
 
@@ -248,9 +294,36 @@ class DynamicSystem:
 
     # -- the linearisation -----------------------------------------------------------
     def stiffness(self, q: np.ndarray, a: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """K (n, n): the Hessian of V + W in q at activations a and elongations e held."""
-        _, _, band = self.energy(a, e).evaluate(np.asarray(q, float))
-        return band_to_dense(band)
+        """K (n, n): the Hessian of V + W in q at activations a and elongations e held;
+        under 'maxwell' of V + W - sum_i 1/2 C_i v_i^2 at the DE voltages
+        v_i^2 = V_full^2 a_i held (the enthalpy's, MODEL.md 11). The paper's laws under
+        the stiffness drop: the numpy Energy's band; otherwise the compiled stage's own
+        tangent at c = 0 (:func:`~dea_twin.model.dynamics_kernels.stiffness_band`), so
+        modes and linearize see the Hessian the stepper solves with."""
+        if self.paper_laws:
+            _, _, band = self.energy(a, e).evaluate(np.asarray(q, float))
+            return band_to_dense(band)
+        bT = np.zeros((self.n, BANDWIDTH + 1))
+        V = kern.stiffness_band(np.ascontiguousarray(q, dtype=float),
+                                np.ascontiguousarray(e, dtype=float),
+                                np.ascontiguousarray(a, dtype=float), self._packed, bT)
+        if not np.isfinite(V):
+            raise SceneError('the stiffness is not finite at this state (a Gent segment at or '
+                             'past locking)')
+        return band_to_dense(np.ascontiguousarray(bT.T))
+
+    def de_tension(self, q: np.ndarray) -> np.ndarray:
+        """(N, 2) [N] the unactivated law's tension phi'(l) of DE_i1, DE_i2 at q (k_DE
+        (l - l0) for the paper's springs): dV/da_i = -s sum of phi, the force's
+        derivative in a_i -s sum_t phi'_t grad l_t (the stiffness drop)."""
+        from .laws import gent_law, linear_law, neo_hookean_law, tension_only_law
+        L = self.lengths(q)[:, 1:3]
+        k, l0 = self.k0[:, 1:3], self.l0[:, 1:3]
+        if self.law == 'gent':
+            return gent_law(L, k, l0, self.scene.de_locking)[1]
+        law = {'linear': linear_law, 'tension_only': tension_only_law,
+               'neo_hookean': neo_hookean_law}[self.law]
+        return law(L, k, l0)[1]
 
     def length_gradients(self, q: np.ndarray) -> np.ndarray:
         """(N, 5, n) grad l_j of every segment (S_i1, DE_i1, DE_i2, S_i2, B_i) [1, m/rad]."""

@@ -22,7 +22,14 @@ import numpy as np
 from . import kernels
 from .geometry import BANDWIDTH
 from .jit import jit, jit_inline
-from .kernels import SCRATCH_X, SPRING_HEADS, SPRING_TAILS, local, local_scratch, separation
+from .kernels import (SCRATCH_G, SCRATCH_X, SPRING_HEADS, SPRING_TAILS, free_slot, local,
+                      local_scratch, separation)
+
+from .laws import MEMBRANE_LAWS
+
+# The membrane laws of MODEL.md 11 as the compiled code takes them (Constants.law): the
+# position of each name in dea_twin/model/laws.py's MEMBRANE_LAWS (0: 'linear').
+LAW_CODES = {name: code for code, name in enumerate(MEMBRANE_LAWS)}
 
 
 class Constants(NamedTuple):
@@ -50,7 +57,52 @@ class Constants(NamedTuple):
     capk: np.ndarray        # (N,) [F/m^4] C = capk A^2
     s: np.ndarray           # (n,) [m, rad] the solver's coordinate scales (z = q / s)
     e_ref: float            # [J] the solver's energy unit
+    law: int                # the membrane law (LAW_CODES: 0 linear, the paper's springs)
+    lock: np.ndarray        # (4,) Gent's J_m of S_i1, DE_i1, DE_i2, S_i2 (law 'gent')
+    maxwell: bool           # electromechanics 'maxwell' (False: the stiffness drop)
 
+
+
+@jit_inline
+def law_terms(law, l, k, l0, J):
+    """(phi [J], phi' [N], phi'' [N/m]) of one membrane segment of length l [m] under the
+    law of code ``law`` (LAW_CODES; k [N/m] its small-strain stiffness, l0 [m] its rest
+    length, J Gent's J_m): the formulas of dea_twin/model/laws.py, one segment at a time
+    (test/test_laws_time.py checks them against it). Gent at and past locking: (inf,
+    nan, nan), which every caller turns into a rejected stage, never a state."""
+    if law == 0:
+        x = l - l0
+        return 0.5 * k * x * x, k * x, k
+    if law == 1:
+        x = l - l0
+        if x > 0.0:
+            return 0.5 * k * x * x, k * x, k
+        return 0.0, 0.0, 0.0
+    lam = l / l0
+    inv2 = 1.0 / (lam * lam)
+    inv4 = inv2 * inv2
+    I = lam * lam + inv2 - 2.0
+    dI = 2.0 * (lam - lam * inv4) / l0
+    ddI = 2.0 * (1.0 + 3.0 * inv4) / (l0 * l0)
+    c = 0.125 * k * l0 * l0
+    if law == 2:
+        return c * I, c * dI, c * ddI
+    room = 1.0 - I / J
+    if not room > 0.0:
+        return np.inf, np.nan, np.nan
+    return (-c * J * np.log1p(-I / J), c * dI / room,
+            c * (ddI / room + dI * dI / (J * room * room)))
+
+
+@jit_inline
+def capacitance_curvature(L, P, i):
+    """(C'(lbar), C''(lbar)) [F/m, F/m^2] of taxel i at lengths L (N, 5): C = capk A^2,
+    A = pi (2 r lbar + lbar^2), lbar the mean DE length (MODEL.md 5)."""
+    capk, r = P.capk, P.r
+    lbar = 0.5 * (L[i, 1] + L[i, 2])
+    A = np.pi * (2.0 * r[i] * lbar + lbar * lbar)
+    dA = 2.0 * np.pi * (r[i] + lbar)
+    return 2.0 * capk[i] * A * dA, 2.0 * capk[i] * (dA * dA + 2.0 * np.pi * A)
 
 
 @jit_inline
@@ -181,9 +233,13 @@ def length_gradients(q, P, G):
 
 @jit
 def potential(q, k, e, P):
-    """V + W [J] with elastic stiffnesses k (N, 5) (activation applied) and elongations e."""
+    """V + W [J] with elastic stiffnesses k (N, 5) (activation applied) and elongations e;
+    the membrane segments by the law of P.law (:func:`law_terms`; +inf past Gent's
+    locking). Under 'maxwell' V is the mechanics' alone (the enthalpy's -1/2 C v^2 is
+    the electrode's, whose work on the mechanics is counted as the sources')."""
     l0, kF, HF, gg, has_frame, has_gravity, gk = (P.l0, P.kF, P.HF, P.gg, P.has_frame,
                                                    P.has_gravity, P.gk)
+    law, lock = P.law, P.lock
     N = k.shape[0]
     L = np.empty((N, 5))
     lengths(q, P, L)
@@ -191,7 +247,10 @@ def potential(q, k, e, P):
     for i in range(N):
         for t in range(5):
             x = L[i, t] - l0[i, t]
-            V += 0.5 * k[i, t] * x * x
+            if law != 0 and t < 4:
+                V += law_terms(law, L[i, t], k[i, t], l0[i, t], lock[t])[0]
+            else:
+                V += 0.5 * k[i, t] * x * x
             if t < 4 and gk[i, t] != 0.0:
                 y = x - e[i, t]
                 V += 0.5 * gk[i, t] * y * y
@@ -251,15 +310,27 @@ def fold(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
     """Fold V at the DE voltages vde and the branches of the stage into kw, l0w (N, 5).
 
     b_scale = c (the stage coefficient [s]; 0: e held at pse). Each branch then is the
-    spring g k / (1 + c / tau) of rest length l0 + pse, and e_out = (pse + b x) / (1 + b)."""
+    spring g k / (1 + c / tau) of rest length l0 + pse, and e_out = (pse + b x) / (1 + b).
+    Under 'maxwell' the DE springs keep k_DE (no drop) and carry the electrode's tension
+    -1/4 v^2 C'(lbar) (:func:`fold_general`) as a shift of their rest length (at v = 0
+    exactly the stiffness drop's fold at a = 0). A law other than 'linear':
+    :func:`fold_general`. Returns False when a segment has no finite tension there
+    (Gent at or past locking): kw is NaN there, so V is not finite."""
+    if P.law != 0:
+        return fold_general(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out)
     k0, l0, gk, tau, Vf, drop = P.k0, P.l0, P.gk, P.tau, P.V_full, P.drop
+    maxwell = P.maxwell
     N = L.shape[0]
     for i in range(N):
         a = (vde[i] / Vf) ** 2
         a_out[i] = a
+        tension = 0.0
+        if maxwell:
+            dCl, _ = capacitance_curvature(L, P, i)
+            tension = -0.25 * vde[i] * vde[i] * dCl
         for t in range(5):
             kel = k0[i, t]
-            if t == 1 or t == 2:
+            if (t == 1 or t == 2) and not maxwell:
                 kel *= 1.0 - drop * a
             if t < 4:
                 b = b_scale / tau[i, t]
@@ -269,9 +340,118 @@ def fold(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
                 kk = kel + kb
                 kw[i, t] = kk
                 l0w[i, t] = l0[i, t] + (kb * pse[i, t] / kk if kb != 0.0 else 0.0)
+                if maxwell and (t == 1 or t == 2):
+                    l0w[i, t] -= tension / kk
             else:
                 kw[i, t] = kel
                 l0w[i, t] = l0[i, t]
+    return True
+
+
+@jit_inline
+def fold_general(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
+    """:func:`fold` for a membrane law other than 'linear' (MODEL.md 11), under either coupling.
+
+    Each membrane segment's energy is the law's phi(l) (its DE segments' scaled by
+    1 - s a under the stiffness drop, none under 'maxwell'), the viscoelastic branch
+    stays the linear spring g k / (1 + b) of rest length l0 + pse on top of it (the
+    standard linear solid of MODEL.md 10 with a non-linear equilibrium spring), and
+    under 'maxwell' each DE segment of taxel i carries the electrode's tension
+    -1/4 v_i^2 C_i'(lbar) (the force +1/2 v^2 dC/dq of the enthalpy -1/2 C v^2 at the
+    voltage v, lbar = (l_1 + l_2) / 2). These are folded, at the current lengths L, into
+    one linear spring per segment with the same tension f and stiffness df/dl:
+    kw = df/dl and l0w = L - f / kw, so the compiled energy kernel gives the exact
+    gradient and the exact Hessian of the segment (its tension along the segment, the
+    geometric stiffness f / l across it). Its energy value is not the segment's (that
+    is :func:`potential`); the stage solve reads it only to see that it is finite.
+    A segment with no stiffness and no tension (a slack 'tension_only' strip, no branch)
+    is left without either (kw = 0, l0w = L)."""
+    k0, l0, gk, tau, Vf, drop, law, lock = (P.k0, P.l0, P.gk, P.tau, P.V_full, P.drop,
+                                            P.law, P.lock)
+    maxwell = P.maxwell
+    N = L.shape[0]
+    ok = True
+    for i in range(N):
+        a = (vde[i] / Vf) ** 2
+        a_out[i] = a
+        soft = 1.0 if maxwell else 1.0 - drop * a
+        tension = 0.0
+        if maxwell:
+            dCl, _ = capacitance_curvature(L, P, i)
+            tension = -0.25 * vde[i] * vde[i] * dCl
+        for t in range(4):
+            b = b_scale / tau[i, t]
+            kb = gk[i, t] / (1.0 + b)
+            x = L[i, t] - l0[i, t]
+            e_out[i, t] = (pse[i, t] + b * x) / (1.0 + b)
+            _, f, kk = law_terms(law, L[i, t], k0[i, t], l0[i, t], lock[t])
+            if t == 1 or t == 2:
+                f = soft * f + tension
+                kk = soft * kk
+            f += kb * (x - pse[i, t])
+            kk += kb
+            if not (np.isfinite(f) and np.isfinite(kk)):
+                ok = False
+                kw[i, t] = np.nan
+                l0w[i, t] = l0[i, t]
+            elif kk > 0.0:
+                kw[i, t] = kk
+                l0w[i, t] = L[i, t] - f / kk
+            else:
+                kw[i, t] = 0.0
+                l0w[i, t] = L[i, t]
+        kw[i, 4] = k0[i, 4]
+        l0w[i, 4] = l0[i, 4]
+    return ok
+
+
+@jit_inline
+def maxwell_tangent(L, UX, UY, UT, C, vde, c, held, P, bT, sc):
+    """bT (n, 11) += the part of the stage tangent of the electrode force
+    -1/2 v^2 grad C that :func:`fold_general` does not give: per taxel the rank-one
+    term k_e w w^T, w = grad lbar = (grad l_1 + grad l_2) / 2 (the DE segments' tension
+    -1/4 v^2 C' carries the rest, C' Hess lbar, through the folded springs). With
+    Q = (psi_Q + c u / R) / (1 + c / (R C)) of the stage (:func:`electrodes`),
+    k_e = d(-1/2 Q^2 C^-2 C')/dlbar = -1/2 v^2 C'' + v^2 C'^2 / (C (1 + c / (R C))):
+    exact and symmetric, since v depends on q through C alone; R = 0 (v = u) or held
+    (the voltage held, as modes takes it): -1/2 v^2 C'' only; c = 0: the charge held.
+    sc: :func:`kernels.local_scratch` (its gradient row is used: call after the energy
+    kernel)."""
+    R = P.R
+    N = L.shape[0]
+    for i in range(N):
+        dCl, ddCl = capacitance_curvature(L, P, i)
+        v2 = vde[i] * vde[i]
+        coef = -0.5 * v2 * ddCl
+        if R[i] > 0.0 and not held:
+            coef += v2 * dCl * dCl / (C[i] * (1.0 + c / (R[i] * C[i])))
+        if coef != 0.0:
+            add_lbar_outer(i, N, UX, UY, UT, coef, bT, sc[SCRATCH_G])
+
+
+@jit_inline
+def add_lbar_outer(i, N, UX, UY, UT, coef, bT, wl):
+    """bT (n, 11) += coef w w^T for w = grad lbar_i = (grad l_1 + grad l_2) / 2 of taxel i
+    (its local slots B, G, theta, E), from the unit vectors of :func:`segments`; wl (11,):
+    scratch."""
+    U = BANDWIDTH
+    for a in range(wl.shape[0]):
+        wl[a] = 0.0
+    for t in (1, 2):
+        ta, hd = SPRING_TAILS[t], SPRING_HEADS[t]
+        ex, ey = 0.5 * UX[i, t], 0.5 * UY[i, t]
+        wl[ta] -= ex
+        wl[ta + 1] -= ey
+        wl[hd] += ex
+        wl[hd + 1] += ey
+        wl[6] += 0.5 * UT[i, t]
+    base = 9 * i - 2
+    for a in range(wl.shape[0]):
+        if wl[a] == 0.0 or not free_slot(i, N, a):
+            continue
+        for b in range(a, wl.shape[0]):
+            if wl[b] != 0.0 and free_slot(i, N, b):
+                bT[base + b, U + a - b] += coef * wl[a] * wl[b]
 
 
 @jit
@@ -306,8 +486,9 @@ def state_terms(q, Q, e, u, P, C, vde, a):
         if R[i] > 0.0:
             vde[i] = Q[i] / C[i]
         a[i] = (vde[i] / Vf) ** 2
-        k[i, 1] *= 1.0 - drop * a[i]
-        k[i, 2] *= 1.0 - drop * a[i]
+        if not P.maxwell:
+            k[i, 1] *= 1.0 - drop * a[i]
+            k[i, 2] *= 1.0 - drop * a[i]
     return potential(q, k, e, P)
 
 
@@ -377,9 +558,12 @@ def second_rates(v, fe, Q, fQ, L, UX, UY, UT, C, P, W, se, sQ):
 
 @jit_inline
 def powers(v, e, L, UX, UY, UT, a, level, P, dVda, W):
-    """Dissipated power [W] at a stage, and dV/da_i (N,) [J] into dVda. W (N, 5): scratch."""
+    """Dissipated power [W] at a stage, and dV/da_i (N,) [J] into dVda (under 'maxwell',
+    where V does not depend on a, C_i [F] instead: the quasi-static work's quadrature in
+    C, :func:`~dea_twin.model.integrator.stage.step_energy`). W (N, 5): scratch."""
     k0, l0, mass, cd, alpha, gk, tau, drop = (P.k0, P.l0, P.mass, P.damping, P.alpha, P.gk,
                                               P.tau, P.drop)
+    law, lock, maxwell = P.law, P.lock, P.maxwell
     N = L.shape[0]
     p = 0.0
     if level == 0:
@@ -396,22 +580,38 @@ def powers(v, e, L, UX, UY, UT, a, level, P, dVda, W):
             if t < 4 and gk[i, t] != 0.0:
                 y = x - e[i, t]
                 p += gk[i, t] * y * y / tau[i, t]
-            if t == 1 or t == 2:
+            if maxwell:
+                continue
+            if (t == 1 or t == 2) and law != 0:
+                dVda[i] -= drop * law_terms(law, L[i, t], k0[i, t], l0[i, t], lock[t])[0]
+            elif t == 1 or t == 2:
                 dVda[i] -= 0.5 * drop * k0[i, t] * x * x
+        if maxwell:
+            lbar = 0.5 * (L[i, 1] + L[i, 2])
+            A = np.pi * (2.0 * P.r[i] * lbar + lbar * lbar)
+            dVda[i] = P.capk[i] * A * A
     return p
 
 
 @jit_inline
-def work_power(v, Q, fQ, L, UX, UY, UT, C, level, P, dVda, W):
+def work_power(v, Q, fQ, L, UX, UY, UT, C, level, P, dVda, W, a):
     """The power the sources do through the activation, sum_i dV/da_i da_i/dt [W], at a
     stage (geometry L, UX, UY, UT and C current): a = (Q / (C V_full))^2 where R_i > 0
-    (an ideal source holds a: 0). W (N, 5): scratch."""
+    (an ideal source holds a: 0). Under 'maxwell' the electrode force's power on the
+    mechanics, sum_i 1/2 v_i^2 dC_i/dt (v_i^2 = V_full^2 a_i, a (N,) the stage's
+    activations; inertial level; quasi-static: 0 here, the quadrature in C of
+    step_energy). W (N, 5): scratch."""
     R, Vf = P.R, P.V_full
     N = L.shape[0]
     p = 0.0
     W[:, :] = 0.0
     if level == 0:
         seg_rates(v, UX, UY, UT, W)
+    if P.maxwell:
+        if level == 0:
+            for i in range(N):
+                p += 0.5 * Vf * Vf * a[i] * dC(L, P, C, i) * 0.5 * (W[i, 1] + W[i, 2])
+        return p
     for i in range(N):
         if R[i] > 0.0:
             Cr = 0.0
@@ -422,3 +622,34 @@ def work_power(v, Q, fQ, L, UX, UY, UT, C, level, P, dVda, W):
             rate = 2.0 * vd / (Vf * Vf) * (fQ[i] / C[i] - Q[i] * Cr / (C[i] * C[i]))
             p += dVda[i] * rate
     return p
+
+
+@jit
+def stiffness_band(q, e, a, P, bT):
+    """The Hessian of V + W in q at the branch elongations e (N, 4) held and activations a
+    (N,) (under 'maxwell': of V + W - sum 1/2 C v^2 at v^2 = V_full^2 a held) into bT
+    (n, 11), the transposed upper band (zeroed here); returns the folded energy's value
+    (not finite: a Gent segment at or past locking). The stage solve's own tangent at
+    c = 0 and M = D = 0 (:func:`fold`, :func:`maxwell_tangent`), for modes and
+    linearize (allocates)."""
+    N = P.r.shape[0]
+    L, UX, UY, UT = geometry(q, P)
+    sc = local_scratch()
+    vde = np.empty(N)
+    C = np.empty(N)
+    for i in range(N):
+        vde[i] = P.V_full * np.sqrt(a[i])
+        lbar = 0.5 * (L[i, 1] + L[i, 2])
+        A = np.pi * (2.0 * P.r[i] * lbar + lbar * lbar)
+        C[i] = P.capk[i] * A * A
+    kw = np.empty((N, 5))
+    l0w = np.empty((N, 5))
+    et = np.empty((N, 4))
+    aa = np.empty(N)
+    fold(L, vde, e, 0.0, P, kw, l0w, et, aa)
+    g = np.empty(q.shape[0])
+    V = kernels._evaluate(q, kw, l0w, P.r, P.H, P.kF, P.HF, P.gg, P.clamp, P.has_frame,
+                          P.has_gravity, 2, g, bT, sc)
+    if P.maxwell:
+        maxwell_tangent(L, UX, UY, UT, C, vde, 0.0, True, P, bT, sc)
+    return V

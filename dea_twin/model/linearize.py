@@ -4,7 +4,10 @@
 
 The states are q, q' (the inertial level), the Maxwell branches e_j with g > 0 and
 the charges Q_i of every electrode with R > 0 (MODEL.md 10); the level is the one a
-simulation would run at (dea_twin/model/response.py).
+simulation would run at (dea_twin/model/response.py). Under electromechanics 'maxwell'
+(MODEL.md 11) the input acts through the electrode force -1/2 v^2 grad C (v = u where
+R = 0, Q / C where R > 0) instead of the stiffness drop: the system the stepper
+integrates (dea_twin/model/integrator/stage.py).
 """
 
 from __future__ import annotations
@@ -37,7 +40,12 @@ def linearize(twin):
     A_ = np.pi * (2 * r * lbar + lbar**2)
     dC_dl = dsys.capk * 2 * A_ * np.pi * (2 * r + 2 * lbar)
     gradC = (dC_dl[:, None] * 0.5 * (Gl[:, 1] + Gl[:, 2]))    # (N, n)
-    dF_da = -drop * np.einsum('it,it,itj->ij', dsys.k0[:, 1:3], x[:, 1:3], Gl[:, 1:3])  # (N, n)
+    if dsys.maxwell:
+        dF_da = np.zeros((N, n))              # no stiffness drop: the force is -1/2 v^2 grad C
+    elif dsys.law == 'linear':
+        dF_da = -drop * np.einsum('it,it,itj->ij', dsys.k0[:, 1:3], x[:, 1:3], Gl[:, 1:3])
+    else:
+        dF_da = -drop * np.einsum('it,itj->ij', dsys.de_tension(y.q), Gl[:, 1:3])  # (N, n)
     br = [(i, t) for i in range(N) for t in range(4) if dsys.gk[i, t] > 0]
     ch = [i for i in range(N) if dsys.R[i] > 0]
     nb, nc = len(br), len(ch)
@@ -48,12 +56,19 @@ def linearize(twin):
     Bu_q = np.zeros((n, N))                                    # dF/du where R = 0
     Kt = K.copy()
     for k, i in enumerate(ch):
+        if dsys.maxwell:
+            # F = -1/2 (Q / C)^2 grad C: dF/dQ = -(v / C) grad C, and at fixed Q the
+            # stiffness K (v held) gains v^2 / C grad C grad C^T
+            FQ[:, k] = -v_de[i] / C[i] * gradC[i]
+            Kt += v_de[i]**2 / C[i] * np.outer(gradC[i], gradC[i])
+            continue
         FQ[:, k] = dF_da[i] * 2 * v_de[i] / (Vf**2 * C[i])
         # a = (Q / (C Vf))^2 at fixed Q: da/dq = -2 a / C grad C
         Kt += np.outer(dF_da[i], -2 * a[i] / C[i] * gradC[i])
     for i in range(N):
         if dsys.R[i] == 0:
-            Bu_q[:, i] = dF_da[i] * 2 * u[i] / Vf**2
+            Bu_q[:, i] = (-u[i] * gradC[i] if dsys.maxwell
+                          else dF_da[i] * 2 * u[i] / Vf**2)
     # internal rows: e' = (grad l . q - e) / tau; Q' = (u - Q / C + Q / C^2 grad C . q) / R
     Eq = np.array([Gl[i, t] / dsys.tau[i, t] for i, t in br]).reshape(nb, n)
     Ee = -np.diag([1 / dsys.tau[i, t] for i, t in br]).reshape(nb, nb)

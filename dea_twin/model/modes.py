@@ -2,7 +2,8 @@
 
     m = twin.modes()                    # m.frequencies [Hz] ascending, m.shapes (n, m)
 
-K is the Hessian of V + W in q with the Maxwell branches e held, M the lumped masses
+K is the Hessian of V + W in q with the Maxwell branches e held (under electromechanics
+'maxwell' of V + W - sum 1/2 C v^2 with the DE voltages held), M the lumped masses
 (dea_twin/model/dynamics.py). The state-space model about the same point is
 dea_twin/model/linearize.py.
 """

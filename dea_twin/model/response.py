@@ -64,6 +64,8 @@ def check_pull_in(twin, u: np.ndarray) -> None:
     """PullInError for a command that pulls a DE in at once: an ideal source (R = 0) whose
     activation leaves no instantaneous stiffness, 1 - s a + g <= 0 (g the DE branch)."""
     s = twin.scene
+    if s.electromechanics == 'maxwell':
+        return                  # no stiffness drop (the Maxwell pull-in is a fold: MODEL.md 11)
     sa = s.activation_drop * (u / s.full_activation_voltage) ** 2
     bad = (s.electrode_resistance == 0) & (1.0 - sa + s.de_relaxation_strength <= 0)
     if np.any(bad):
@@ -163,7 +165,8 @@ def _stroke_scale(twin, u: np.ndarray, is_voltage: bool, dsys: DynamicSystem) ->
             ans = twin.solve(a, st.q, voltage=u if is_voltage else None)
             if ans.ok:
                 target = float(np.max(np.abs(ans.stroke)))
-        else:
+        elif s.electromechanics != 'maxwell' and (dsys.law == 'linear'
+                                                   or not dsys.has_branches):
             # Beyond the static pull-in: the instantaneous answer (branches held), which
             # the instantaneous stiffness (1 - s a + g) k_DE carries.
             e = st.internal if st.internal is not None else dsys.relaxed(st.q)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics_kernels import dC, seg_rates, seg_scatter
+from ..dynamics_kernels import dC, law_terms, seg_rates, seg_scatter
 from ..jit import jit_inline
 from ..linalg import cho_solve
 from .stage import add_stage_rates
@@ -47,9 +47,20 @@ def filter_rhs(eq, ev, ee, eQ, c, level, q, Q, C, vde, L, UX, UY, UT, P, rhs, W)
             if gk[i, t] != 0.0:
                 coef += gk[i, t] / (1.0 + c / tau[i, t]) * ee[i, t]
             if (t == 1 or t == 2) and R[i] > 0.0:
-                x = L[i, t] - l0[i, t]
-                coef += (drop * k0[i, t] * x * 2.0 * vde[i] / (Vf * Vf * C[i])
-                         * eQ[i] / (1.0 + c / (R[i] * C[i])))
+                # -dF/dQ of the stage's charge error: through the activation (the
+                # stiffness drop, the segment's tension f) or, under 'maxwell', through
+                # the electrode force -1/2 (Q / C)^2 grad C
+                if P.maxwell:
+                    coef += (0.5 * vde[i] / C[i] * dC(L, P, C, i)
+                             * eQ[i] / (1.0 + c / (R[i] * C[i])))
+                elif P.law != 0:
+                    f = law_terms(P.law, L[i, t], k0[i, t], l0[i, t], P.lock[t])[1]
+                    coef += (drop * f * 2.0 * vde[i] / (Vf * Vf * C[i])
+                             * eQ[i] / (1.0 + c / (R[i] * C[i])))
+                else:
+                    x = L[i, t] - l0[i, t]
+                    coef += (drop * k0[i, t] * x * 2.0 * vde[i] / (Vf * Vf * C[i])
+                             * eQ[i] / (1.0 + c / (R[i] * C[i])))
             W[i, t] += coef
     seg_scatter(W, UX, UY, UT, rhs)
 

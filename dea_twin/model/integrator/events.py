@@ -55,6 +55,10 @@ def pull_in(t, hh, crossed, task, P, tab, w):
     t_new = t + hh
     event = -1
     t_event = t_new
+    if P.maxwell:
+        # no stiffness drop: the rule does not apply (the Maxwell pull-in is the loss
+        # of the stage tangent's positive definiteness, a failed step)
+        return event, t_event
     for i in range(crossed.shape[0]):
         tp = t
         sp = w.sa_prev[i]

@@ -56,7 +56,7 @@ def start(y, t, task, P, mem, w):
         second_rates(y.v, w.Fe[0], y.Q, w.FQ[0], w.L, w.UX, w.UY, w.UT, w.C, P, w.Wq, w.Se[0],
                      w.SQ[0])
     w.Wp[0] = work_power(y.v, y.Q, w.FQ[0], w.L, w.UX, w.UY, w.UT, w.C, level, P, w.DV[0],
-                         w.Ws)
+                         w.Ws, w.Ya[0])
     start_pull_in(t, y.crossed, task, P, w)
     if level == 1:
         for j in range(n):
@@ -157,7 +157,7 @@ def march(y, t, h, task, P, tab, out, mem, w):
                 break
             continue
         # -- accepted: the energies, the events, the outputs in (t, t_new]
-        dE, dW = step_energy(hh, level, tab, w)
+        dE, dW = step_energy(hh, level, tab, w, P)
         t_new = t + hh
         event, index, t_event = first_event(t, hh, y.crossed, task, P, tab, w)
         if level == 0:

@@ -14,6 +14,26 @@ current iterate. The tangent drops two small non-symmetric terms (dD/dq q', and 
 change of a with C(q) when R > 0); the iteration converges linearly, to ``newton_tol``.
 Quasi-static (M = D = 0): q is the minimum of V + W at the stage's e and a.
 
+**Under 'maxwell'** (MODEL.md 11) the stage residual has the electrode force
+-1/2 v^2 grad C with v = Q(q) / C(q), Q the stage's charge above (v = u where R = 0).
+Q depends on q only through C, so this force is the gradient of a function of C(q)
+alone and its exact derivative is symmetric: the tangent contains it whole,
+-1/2 v^2 Hess C + v^2 / (C (1 + c / (R C))) grad C grad C^T (the second term the
+charge held over the stage's RC; 0 where R = 0). Hess C is C'' grad lbar grad lbar^T
+(:func:`~dea_twin.model.dynamics_kernels.maxwell_tangent`) plus C' Hess lbar (the DE
+segments' electrode tension folded into their springs,
+:func:`~dea_twin.model.dynamics_kernels.fold_general`). Unlike the stiffness drop's
+dropped term this one is kept because it is the one that can make the tangent
+indefinite (the Maxwell pull-in): with it a stage that is not positive definite is one
+the physics has lost, not one the approximation has. The default (stiffness drop, the
+paper's laws) takes neither branch: one flag per stage.
+
+**Other segment laws** ('tension_only', 'neo_hookean', 'gent') fold into the same
+linear springs at the current lengths (fold_general: exact gradient and Hessian, the
+branch linear on top). A Gent segment at or past locking has no finite tension: the
+stage is NOT_FINITE and the step is cut, also when only the last Newton correction
+lands there; no state past locking is ever accepted.
+
 **The guess** of a stage: a Taylor expansion from the computed stage nearest in time
 (q, q', q'' there, and q''' from the next nearest), O(h^4); quasi-static, the last
 step's rate of q.
@@ -28,8 +48,8 @@ from __future__ import annotations
 import numpy as np
 
 from .. import kernels
-from ..dynamics_kernels import (add_outer, electrodes, fold, powers, seg_rates, seg_scatter,
-                                segments, slots, work_power)
+from ..dynamics_kernels import (add_outer, electrodes, fold, maxwell_tangent, powers, seg_rates,
+                                seg_scatter, segments, slots, work_power)
 from ..geometry import BANDWIDTH
 from ..jit import jit_borrowed, jit_inline
 from ..kernels import SCRATCH_L
@@ -102,6 +122,8 @@ def solve_stage(si, c, task, P, mem, w):
         if not np.isfinite(V):
             code, its = NOT_FINITE, it
             break
+        if new and P.maxwell:
+            maxwell_tangent(L, UX, UY, UT, C, vde, c, False, P, bT, sc)
         if level == 0:
             for j in range(n):
                 vq = (q[j] - psq[j]) * ic
@@ -160,7 +182,10 @@ def solve_stage(si, c, task, P, mem, w):
             # The stage's other variables at the final q (explicit in q).
             segments(q, P, L, UX, UY, UT, sc)
             electrodes(L, u, psQ, c, P, C, Q, vde)
-            fold(L, vde, pse, c, P, w.kw, w.l0w, e, a)
+            if not fold(L, vde, pse, c, P, w.kw, w.l0w, e, a):
+                factor[0] = 0                    # landed past Gent's locking: rejected
+                code, its = NOT_FINITE, it + 1
+                break
             if level == 0:
                 for j in range(n):
                     v[j] = (q[j] - psq[j]) * ic
@@ -236,16 +261,17 @@ def stages(y, hh, c, task, P, tab, mem, w):
         w.Pw[si] = powers(w.Yv[si], w.Ye[si], w.L, w.UX, w.UY, w.UT, w.Ya[si], level, P,
                           w.DV[si], w.Ws)
         w.Wp[si] = work_power(w.Yv[si], w.YQ[si], w.FQ[si], w.L, w.UX, w.UY, w.UT, w.C, level,
-                              P, w.DV[si], w.Ws)
+                              P, w.DV[si], w.Ws, w.Ya[si])
     return st, newton, fresh
 
 
 @jit_inline
-def step_energy(hh, level, tab, w):
+def step_energy(hh, level, tab, w, P):
     """(dissipated energy, work by the sources) [J] over the accepted step of length hh:
     the tableau's quadrature (b = the last row of A) of the powers at the stages; the
     quasi-static work is the trapezoidal rule in a along the stages in time order (no
-    rate of q at the stages)."""
+    rate of q at the stages); under 'maxwell' the rule in C of 1/2 v^2 dC (w.DV holds
+    C there, :func:`~dea_twin.model.dynamics_kernels.powers`; v^2 = V_full^2 a)."""
     S = tab.c.shape[0]
     N = w.Ya.shape[1]
     sl = S - 1
@@ -260,5 +286,9 @@ def step_energy(hh, level, tab, w):
         for m in range(1, S):
             s0, s1 = tab.time_order[m - 1], tab.time_order[m]
             for i in range(N):
-                dW += 0.5 * (w.DV[s0, i] + w.DV[s1, i]) * (w.Ya[s1, i] - w.Ya[s0, i])
+                if P.maxwell:
+                    dW += (0.25 * P.V_full * P.V_full * (w.Ya[s0, i] + w.Ya[s1, i])
+                           * (w.DV[s1, i] - w.DV[s0, i]))
+                else:
+                    dW += 0.5 * (w.DV[s0, i] + w.DV[s1, i]) * (w.Ya[s1, i] - w.Ya[s0, i])
     return dE, dW
