@@ -287,3 +287,41 @@ def test_tension_only_with_maxwell_is_refused_in_time():
     twin = twin_of(membrane_model='tension_only')
     with pytest.raises(SceneError, match="tension_only.*maxwell"):
         twin.simulate([0.001], voltage=VOLTAGE)
+
+
+def test_quasi_static_charging_settles_on_the_minimum_of_the_enthalpy():
+    """dynamics quasi_static (M = D = 0): q follows the minimum of Pi at the DE voltages
+    Q / C while every electrode charges through its R; settled, Q = C v = C u."""
+    twin = twin_of(dynamics='quasi_static', electrode_resistance=[2.0e6, 4.0e6, 1.0e6])
+    ref = twin.state.q.copy()
+    traj = twin.simulate([0.005, 0.1], voltage=VOLTAGE, rtol=1e-8)
+    assert traj.ok and traj.level == 'quasi_static', traj.message
+    q_star = static_minimum(Pi(twin.scene), VOLTAGE, ref)
+    assert_allclose(traj.q[-1], q_star, rtol=0, atol=1e-9)
+    # the work of the electrode force on the mechanics went into V (no dissipation
+    # without dashpots or branches): work = V(end) - V(start)
+    assert_allclose(traj.work[-1] - traj.work[0], traj.potential[-1] - traj.potential[0],
+                    rtol=1e-6)
+
+
+def test_undamped_energy_balance_with_the_electrode_work():
+    """No damping, no branches, R = 0: the electrode force's work on the mechanics is
+    int 1/2 u^2 dC = 1/2 u^2 (C(t) - C(0)) in closed form at the held u, and T + V - work
+    is conserved up to the scheme's numerical damping (MODEL.md 10's check with the
+    Maxwell force; the stiffness drop's test is in test_dynamics.py)."""
+    twin = twin_of()
+    pi = Pi(twin.scene)
+    q0 = twin.state.q.copy()
+    traj = twin.simulate(np.linspace(0, 0.01, 21)[1:], voltage=VOLTAGE, rtol=1e-8)
+    assert traj.ok, traj.message
+    u2 = np.array(VOLTAGE) ** 2
+    closed = 0.5 * (pi.capacitance(traj.q) - pi.capacitance(q0)) @ u2
+    assert np.max(np.abs(closed)) > 1e-6
+    # at the last output (a step's end) exactly the closed form; between, the dense
+    # output's interpolation
+    assert_allclose(traj.work[-1], closed[-1], rtol=1e-10)
+    assert_allclose(traj.work, closed, rtol=0, atol=1e-5 * np.max(np.abs(closed)))
+    assert_allclose(traj.potential - traj.potential[0] + traj.kinetic - traj.kinetic[0],
+                    pi.V(traj.q) - pi.V(traj.q[0]) + traj.kinetic - traj.kinetic[0],
+                    rtol=0, atol=1e-9 * np.max(np.abs(closed)))
+    assert np.max(np.abs(traj.energy_residual)) < 1e-3 * np.max(traj.kinetic)

@@ -599,19 +599,21 @@ def work_power(v, Q, fQ, L, UX, UY, UT, C, level, P, dVda, W, a):
     stage (geometry L, UX, UY, UT and C current): a = (Q / (C V_full))^2 where R_i > 0
     (an ideal source holds a: 0). Under 'maxwell' the electrode force's power on the
     mechanics, sum_i 1/2 v_i^2 dC_i/dt (v_i^2 = V_full^2 a_i, a (N,) the stage's
-    activations; inertial level; quasi-static: 0 here, the quadrature in C of
-    step_energy). W (N, 5): scratch."""
+    activations; inertial; quasi-static 0): the slopes of the dense output's energy
+    (the step's work itself is step_energy's rule in C, exact for a held v).
+    W (N, 5): scratch."""
     R, Vf = P.R, P.V_full
     N = L.shape[0]
     p = 0.0
-    W[:, :] = 0.0
-    if level == 0:
-        seg_rates(v, UX, UY, UT, W)
     if P.maxwell:
         if level == 0:
+            seg_rates(v, UX, UY, UT, W)
             for i in range(N):
                 p += 0.5 * Vf * Vf * a[i] * dC(L, P, C, i) * 0.5 * (W[i, 1] + W[i, 2])
         return p
+    W[:, :] = 0.0
+    if level == 0:
+        seg_rates(v, UX, UY, UT, W)
     for i in range(N):
         if R[i] > 0.0:
             Cr = 0.0

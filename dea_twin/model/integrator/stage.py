@@ -270,8 +270,10 @@ def step_energy(hh, level, tab, w, P):
     """(dissipated energy, work by the sources) [J] over the accepted step of length hh:
     the tableau's quadrature (b = the last row of A) of the powers at the stages; the
     quasi-static work is the trapezoidal rule in a along the stages in time order (no
-    rate of q at the stages); under 'maxwell' the rule in C of 1/2 v^2 dC (w.DV holds
-    C there, :func:`~dea_twin.model.dynamics_kernels.powers`; v^2 = V_full^2 a)."""
+    rate of q at the stages); under 'maxwell', at both levels, the electrode force's work
+    int 1/2 v^2 dC by the same rule in C (w.DV holds C there,
+    :func:`~dea_twin.model.dynamics_kernels.powers`; v^2 = V_full^2 a): exact while v
+    is held (R = 0), second order in the stages' spacing where it charges."""
     S = tab.c.shape[0]
     N = w.Ya.shape[1]
     sl = S - 1
@@ -281,7 +283,7 @@ def step_energy(hh, level, tab, w, P):
     for sj in range(S):
         dE += hh * TA[sl, sj] * Pw[sj]
         dW += hh * TA[sl, sj] * Wp[sj]
-    if level == 1:
+    if level == 1 or P.maxwell:
         dW = 0.0
         for m in range(1, S):
             s0, s1 = tab.time_order[m - 1], tab.time_order[m]
