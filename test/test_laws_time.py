@@ -137,3 +137,58 @@ def test_bistable_bias_is_still_refused_with_its_message():
     twin = twin_of(bias_model='bistable')
     with pytest.raises(SceneError, match='bistable'):
         twin.simulate([0.001], voltage=VOLTAGE)
+
+
+# -- the laws in the compiled statics (kernels._evaluate_law, the compiled Newton) -------
+@pytest.mark.parametrize('law', ['neo_hookean', 'gent'])
+def test_compiled_energy_of_a_law_is_the_numpy_energy_to_rounding(law):
+    from dea_twin.model import kernels
+    twin = twin_of(membrane_model=law)
+    st = twin.update(voltage=VOLTAGE)
+    E = twin.system.energy(st.activation)
+    assert kernels.supports(E)
+    q = st.q + 2e-5 * np.cos(np.arange(len(st.q)))
+    fast = E.evaluate(q)
+    old = kernels.set_backend('numpy')
+    try:
+        slow = E.evaluate(q)
+    finally:
+        kernels.set_backend(old)
+    assert_allclose(fast[0], slow[0], rtol=1e-13)
+    assert_allclose(fast[1], slow[1], rtol=0, atol=1e-11 * np.max(np.abs(slow[1])))
+    assert_allclose(fast[2], slow[2], rtol=0, atol=1e-11 * np.max(np.abs(slow[2])))
+    # past Gent's locking the compiled energy is +inf, never a number
+    if law == 'gent':
+        far = st.q.copy()
+        far[twin.clock.dynamic.stroke_index] += 0.02
+        assert fast[0] < np.inf and E.evaluate(far, 0)[0] == np.inf
+
+
+@pytest.mark.parametrize('law', ['neo_hookean', 'gent'])
+def test_update_with_a_law_takes_the_compiled_newton_and_the_trust_region_s_answer(
+        law, monkeypatch):
+    from dea_twin.model import kernels
+    from dea_twin.model.status import Status
+    twin = twin_of(membrane_model=law)
+    twin.update(voltage=[1000.0, 2000.0, 500.0])
+    seen = []
+    solve = kernels.newton_solve_command
+
+    def spy(*args, **kw):
+        out = solve(*args, **kw)
+        seen.append(out[0])
+        return out
+    monkeypatch.setattr(kernels, 'newton_solve_command', spy)
+    st = twin.update(voltage=VOLTAGE)                 # a warm update
+    assert st.ok
+    assert seen and seen[-1] == Status.CONVERGED     # the compiled fast path answered
+    monkeypatch.undo()
+    old = kernels.set_backend('numpy')
+    try:
+        ref = twin_of(membrane_model=law)
+        ref.update(voltage=[1000.0, 2000.0, 500.0])
+        slow = ref.update(voltage=VOLTAGE)           # the trust region on the numpy energy
+    finally:
+        kernels.set_backend(old)
+    assert slow.ok
+    assert_allclose(st.q, slow.q, rtol=0, atol=1e-12)

@@ -50,10 +50,11 @@ from functools import cached_property
 import numpy as np
 
 from . import dynamics_kernels as kern
-from .dynamics_kernels import LAW_CODES, Constants
+from .dynamics_kernels import Constants
 from .energy import SceneTerms
 from .errors import SceneError
 from .geometry import BANDWIDTH, BLOCK, Q_GX, Q_GY, Q_TH, Geometry
+from .kernels import LAW_CODES
 from .linalg import band_to_dense
 from .sensing import EPS0, annulus_area
 from .scene import Scene

@@ -22,14 +22,8 @@ import numpy as np
 from . import kernels
 from .geometry import BANDWIDTH
 from .jit import jit, jit_inline
-from .kernels import (SCRATCH_G, SCRATCH_X, SPRING_HEADS, SPRING_TAILS, free_slot, local,
-                      local_scratch, separation)
-
-from .laws import MEMBRANE_LAWS
-
-# The membrane laws of MODEL.md 11 as the compiled code takes them (Constants.law): the
-# position of each name in dea_twin/model/laws.py's MEMBRANE_LAWS (0: 'linear').
-LAW_CODES = {name: code for code, name in enumerate(MEMBRANE_LAWS)}
+from .kernels import (SCRATCH_G, SCRATCH_X, SPRING_HEADS, SPRING_TAILS, free_slot,
+                      law_terms, local, local_scratch, separation)
 
 
 class Constants(NamedTuple):
@@ -57,41 +51,10 @@ class Constants(NamedTuple):
     capk: np.ndarray        # (N,) [F/m^4] C = capk A^2
     s: np.ndarray           # (n,) [m, rad] the solver's coordinate scales (z = q / s)
     e_ref: float            # [J] the solver's energy unit
-    law: int                # the membrane law (LAW_CODES: 0 linear, the paper's springs)
+    law: int                # the membrane law (kernels.LAW_CODES: 0 linear, the paper's)
     lock: np.ndarray        # (4,) Gent's J_m of S_i1, DE_i1, DE_i2, S_i2 (law 'gent')
     maxwell: bool           # electromechanics 'maxwell' (False: the stiffness drop)
 
-
-
-@jit_inline
-def law_terms(law, l, k, l0, J):
-    """(phi [J], phi' [N], phi'' [N/m]) of one membrane segment of length l [m] under the
-    law of code ``law`` (LAW_CODES; k [N/m] its small-strain stiffness, l0 [m] its rest
-    length, J Gent's J_m): the formulas of dea_twin/model/laws.py, one segment at a time
-    (test/test_laws_time.py checks them against it). Gent at and past locking: (inf,
-    nan, nan), which every caller turns into a rejected stage, never a state."""
-    if law == 0:
-        x = l - l0
-        return 0.5 * k * x * x, k * x, k
-    if law == 1:
-        x = l - l0
-        if x > 0.0:
-            return 0.5 * k * x * x, k * x, k
-        return 0.0, 0.0, 0.0
-    lam = l / l0
-    inv2 = 1.0 / (lam * lam)
-    inv4 = inv2 * inv2
-    I = lam * lam + inv2 - 2.0
-    dI = 2.0 * (lam - lam * inv4) / l0
-    ddI = 2.0 * (1.0 + 3.0 * inv4) / (l0 * l0)
-    c = 0.125 * k * l0 * l0
-    if law == 2:
-        return c * I, c * dI, c * ddI
-    room = 1.0 - I / J
-    if not room > 0.0:
-        return np.inf, np.nan, np.nan
-    return (-c * J * np.log1p(-I / J), c * dI / room,
-            c * (ddI / room + dI * dI / (J * room * room)))
 
 
 @jit_inline

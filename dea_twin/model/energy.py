@@ -275,8 +275,8 @@ class Energy:
 
         Returns (V, g, H_band), with None for what was not asked for.
         """
-        # Backend switch (dea_twin.model.kernels): the compiled kernel for the paper's laws.
-        if _kernels.backend() == 'numba' and self.paper_laws:
+        # Backend switch (dea_twin.model.kernels): the compiled kernel for the laws it covers.
+        if _kernels.backend() == 'numba' and _kernels.supports(self):
             return _kernels.evaluate(self, q, order)
         X = self.geometry.local(q)
         u, c = self._separations(X)

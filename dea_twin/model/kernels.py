@@ -49,6 +49,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
         return values
 
 from .geometry import BANDWIDTH, N_LOCAL
+from .laws import MEMBRANE_LAWS
 from .linalg import back_solve, cholesky_scaled
 from .status import Status
 
@@ -91,9 +92,20 @@ def set_backend(name: str) -> str:
     return old
 
 
+# The membrane laws the compiled statics cover (MODEL.md 11), by their code in the
+# kernels (LAW_CODES: the position in laws.MEMBRANE_LAWS; 0 is 'linear'). Not
+# 'tension_only', whose kink the trust region handles.
+LAW_CODES = {name: code for code, name in enumerate(MEMBRANE_LAWS)}
+COMPILED_LAWS = ('linear', 'neo_hookean', 'gent')
+# Columns of Packed.T: l0 (5) | r | H (2) | kF | HF (2) | Gent's J_m of the 4 membrane
+# columns | the law's code.
+T_COLS = 16
+
+
 def supports(energy) -> bool:
-    """The compiled kernel covers the paper's laws (linear membranes, linear bias springs)."""
-    return energy.paper_laws
+    """The compiled kernel covers the energy: linear bias springs and the membrane laws
+    'linear', 'neo_hookean' and 'gent' (COMPILED_LAWS)."""
+    return energy.membrane_model in COMPILED_LAWS and not energy.bistable
 
 
 class Packed:
@@ -102,7 +114,7 @@ class Packed:
     the commands, which differ only there, share their template's Packed)."""
 
     __slots__ = ('l0', 'r', 'H', 'kF', 'HF', 'gg', 'clamp', 'has_frame', 'has_gravity',
-                 'n_taxels', 'n', 'T')
+                 'n_taxels', 'n', 'T', 'law', 'lock')
 
     def __init__(self, energy):
         geo = energy.geometry
@@ -119,9 +131,14 @@ class Packed:
         self.gg = (np.ascontiguousarray(energy.gravity_gradient, dtype=float)
                    if self.has_gravity else np.zeros(energy.n))
         self.clamp = np.ascontiguousarray(geo.clamp_right, dtype=float)
+        # The membrane law (LAW_CODES) and Gent's J_m of S_i1, DE_i1, DE_i2, S_i2 (4,).
+        self.law = LAW_CODES[energy.membrane_model]
+        self.lock = np.ascontiguousarray(energy.locking, dtype=float)
         # The per-taxel constants in one array, for the compiled solve's short argument list
-        # (numba's dispatch costs ~0.1 us per argument): T (N, 11) = l0 | r | H | kF | HF.
-        self.T = np.column_stack((self.l0, self.r, self.H, self.kF, self.HF))
+        # (numba's dispatch costs ~0.1 us per argument): T (N, T_COLS) = l0 | r | H | kF |
+        # HF | lock | law (the last two the same on every row).
+        self.T = np.column_stack((self.l0, self.r, self.H, self.kF, self.HF,
+                                  np.tile(self.lock, (N, 1)), np.full(N, float(self.law))))
 
 
 def packed(energy) -> Packed:
@@ -139,8 +156,13 @@ def evaluate(energy, q: np.ndarray, order: int = 2):
     q = np.ascontiguousarray(q, dtype=float)
     g = np.empty(p.n) if order >= 1 else np.empty(0)
     band = np.empty((BANDWIDTH + 1, p.n)) if order >= 2 else np.empty((BANDWIDTH + 1, 0))
-    V = _evaluate(q, _k(energy), p.l0, p.r, p.H, p.kF, p.HF, p.gg, p.clamp, p.has_frame,
-                  p.has_gravity, order, g, band.T, local_scratch())
+    if p.law == 0:
+        V = _evaluate(q, _k(energy), p.l0, p.r, p.H, p.kF, p.HF, p.gg, p.clamp, p.has_frame,
+                      p.has_gravity, order, g, band.T, local_scratch())
+    else:
+        V = _evaluate_law(q, _k(energy), p.l0, p.law, p.lock, p.r, p.H, p.kF, p.HF, p.gg,
+                          p.clamp, p.has_frame, p.has_gravity, order, g, band.T,
+                          local_scratch())
     return V, (g if order >= 1 else None), (band if order >= 2 else None)
 
 
@@ -171,7 +193,7 @@ def command_constants(template, s: np.ndarray, e_ref: float, norm_scale: float,
                       drop: float) -> np.ndarray:
     """Everything :func:`newton_solve_command` takes that is fixed for a scene, in one array
     (numba's dispatch costs ~0.05 us per argument: 18 were half the dispatch of a warm
-    N = 3 update): ``template``'s per-taxel constants T (N, 11) (see Packed) and stiffness
+    N = 3 update): ``template``'s per-taxel constants T (N, T_COLS) (see Packed) and stiffness
     table (N, 5), then s (n,), the gravity gradient (n,), the right clamp (2,), and drop,
     e_ref, norm_scale, has_frame, has_gravity (1 or 0). Build it once per scene."""
     p = template.packed()
@@ -233,9 +255,9 @@ def tangent_step(energy, q0: np.ndarray, s: np.ndarray, e_ref: float):
     gz, p, q_new = np.empty(n), np.empty(n), np.empty(n)
     HzT = np.empty((n, BANDWIDTH + 1))
     _, out, g, band, dinv, *_ = _scratch(n)
-    ok = _tangent(q, s, e_ref, _k(energy), pk.l0, pk.r, pk.H, pk.kF, pk.HF, pk.gg, pk.clamp,
-                  pk.has_frame, pk.has_gravity, gz, HzT, p, q_new, out, g, band, dinv,
-                  local_scratch())
+    ok = _tangent(q, s, e_ref, _k(energy), pk.l0, pk.law, pk.lock, pk.r, pk.H, pk.kF, pk.HF,
+                  pk.gg, pk.clamp, pk.has_frame, pk.has_gravity, gz, HzT, p, q_new, out, g,
+                  band, dinv, local_scratch())
     return ok, q_new, float(out[0]), gz, HzT.T, p
 
 
@@ -381,11 +403,76 @@ def _add_spring_hessian(Hl, t, ta, hd, K00, K01, K11, uthx, uthy):
         Hl[6, 6] += kx * uthx + ky * uthy
 
 
+@jit_inline
+def law_terms(law, l, k, l0, J):
+    """(phi [J], phi' [N], phi'' [N/m]) of one membrane segment of length l [m] under the
+    law of code ``law`` (LAW_CODES; k [N/m] its small-strain stiffness, l0 [m] its rest
+    length, J Gent's J_m): the formulas of dea_twin/model/laws.py, one segment at a time
+    (test/test_laws_time.py checks them against it). Gent at and past locking: (inf,
+    nan, nan), which every caller turns into a rejected step, never a state."""
+    if law == 0:
+        x = l - l0
+        return 0.5 * k * x * x, k * x, k
+    if law == 1:
+        x = l - l0
+        if x > 0.0:
+            return 0.5 * k * x * x, k * x, k
+        return 0.0, 0.0, 0.0
+    lam = l / l0
+    inv2 = 1.0 / (lam * lam)
+    inv4 = inv2 * inv2
+    I = lam * lam + inv2 - 2.0
+    dI = 2.0 * (lam - lam * inv4) / l0
+    ddI = 2.0 * (1.0 + 3.0 * inv4) / (l0 * l0)
+    c = 0.125 * k * l0 * l0
+    if law == 2:
+        return c * I, c * dI, c * ddI
+    room = 1.0 - I / J
+    if not room > 0.0:
+        return np.inf, np.nan, np.nan
+    return (-c * J * np.log1p(-I / J), c * dI / room,
+            c * (ddI / room + dI * dI / (J * room * room)))
+
+
+# _evaluate's stand-in for the Gent parameters under the paper's laws (never read).
+_NO_LOCK = np.ones(4)
+
+
 @jit_borrowed
 def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g, bT, sc):
     """V(q); fills g (n,) for order >= 1 and, for order 2, bT (n, 11), the transpose of the
     upper band: bT[j, u + i - j] = H[i, j] (contiguous per column, for the Cholesky).
-    sc: :func:`local_scratch`."""
+    sc: :func:`local_scratch`. The paper's linear springs: :func:`_energy_core` with the
+    law 0 a constant, so its law branches fold away at compile time."""
+    return _energy_core(q, k, l0, 0, _NO_LOCK, r, Hb, kF, HF, gg, clamp, has_frame,
+                        has_gravity, order, g, bT, sc)
+
+
+@jit_borrowed
+def _evaluate_law(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
+                  g, bT, sc):
+    """:func:`_evaluate` with the membrane segments (S_i1, DE_i1, DE_i2, S_i2) by the law of
+    code ``law`` (:func:`law_terms`; lock (4,) Gent's J_m of those columns): V = +inf past
+    Gent's locking (its gradient NaN), which the Newton kernels reject."""
+    return _energy_core(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
+                        order, g, bT, sc)
+
+
+@jit_inline
+def _evaluate_any(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
+                  g, bT, sc):
+    """:func:`_evaluate` for law 0, else :func:`_evaluate_law` (one branch per call)."""
+    if law == 0:
+        return _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g,
+                         bT, sc)
+    return _evaluate_law(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
+                         order, g, bT, sc)
+
+
+@jit_inline
+def _energy_core(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
+                 g, bT, sc):
+    """The body of :func:`_evaluate` and :func:`_evaluate_law` (see there)."""
     N = r.shape[0]
     n = q.shape[0]
     u = BANDWIDTH
@@ -415,13 +502,17 @@ def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
             ta, hd = tails[t], heads[t]
             ux, uy = separation(X, t, rc0, rc1, Hb[i])
             ll = np.sqrt(ux * ux + uy * uy)
-            st = ll - l0[i, t]
-            kk = k[i, t]
-            V += 0.5 * kk * st * st
+            if law != 0 and t < 4:
+                phi, dphi, kk = law_terms(law, ll, k[i, t], l0[i, t], lock[t])
+                V += phi
+            else:
+                st = ll - l0[i, t]
+                kk = k[i, t]
+                V += 0.5 * kk * st * st
+                dphi = kk * st
             if order == 0:
                 continue
             ex, ey = ux / ll, uy / ll
-            dphi = kk * st
             fx, fy = dphi * ex, dphi * ey
             if ta >= 0:
                 gl[ta] -= fx
@@ -530,12 +621,13 @@ def _pin(gz, bT, pins, s, e_ref):
 
 
 @jit_borrowed
-def _tangent(q, s, e_ref, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, gz, Hz, p,
-             q_new, out, g, band, dinv, sc):
+def _tangent(q, s, e_ref, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, gz,
+             Hz, p, q_new, out, g, band, dinv, sc):
     # g, band, dinv: work arrays (see _scratch). Hz: (n, 11) transposed scaled band at q.
+    # law, lock: the membrane law's code and Gent's J_m (4,) (Packed).
     n = q.shape[0]
-    out[0] = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band,
-                       sc)
+    out[0] = _evaluate_any(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame,
+                           has_gravity, 2, g, band, sc)
     for j in range(n):
         gz[j] = g[j] * s[j] / e_ref
         p[j] = -gz[j]
@@ -571,15 +663,18 @@ def _accepted(V, V_try, gz, p, g_try, s, e_ref, gmax):
 
 
 @jit_borrowed
-def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, HF, gg, clamp,
-            has_frame, has_gravity, pins, gz, Hz, out, g, band, dinv, p, dq, q_try, g_try,
-            b_try, sc):
+def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, law, lock, r, Hb, kF, HF,
+            gg, clamp, has_frame, has_gravity, pins, gz, Hz, out, g, band, dinv, p, dq, q_try,
+            g_try, b_try, sc):
     # Hz: (n, 11) transposed scaled band, filled at the returned point. g .. b_try: work
     # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read; sc: see
     # local_scratch. The band is factorised in place (a smaller working set than a
     # separate factor). pins: indices of coordinates held at their q0 values (see _pin).
+    # law, lock: the membrane law's code and Gent's J_m (4,) (Packed; V = inf past locking:
+    # NOT_FINITE at q0, a rejected step after it, so the trust region decides).
     n = q.shape[0]
-    V = _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band, sc)
+    V = _evaluate_any(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
+                      g, band, sc)
     evaluations = 1
     iterations = 0
     status = Status.FALLBACK.value
@@ -618,8 +713,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         for j in range(n):
             dq[j] = s[j] * p[j]
         _arc_step(q, dq, Hb, q_try)
-        V_try = _evaluate(q_try, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
-                          g_try, b_try, sc)
+        V_try = _evaluate_any(q_try, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame,
+                              has_gravity, 2, g_try, b_try, sc)
         evaluations += 1
         for t in range(pins.shape[0]):
             g_try[pins[t]] = 0.0
@@ -632,8 +727,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, r, Hb, kF, 
         band, b_try = b_try, band
     if status != Status.CONVERGED:  # converged: gz, Hz are those at q; else band may be factorised
         if np.isfinite(V):
-            _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2, g, band,
-                      sc)
+            _evaluate_any(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame,
+                          has_gravity, 2, g, band, sc)
         _scale(g, band, s, e_ref, gz, Hz)
     out[0] = iterations
     out[1] = evaluations
@@ -728,9 +823,9 @@ def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_i
     out = work[o_out:o_out + 7]
     sc = work[o_sc:size].reshape((SCRATCH_ROWS, N_LOCAL))
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, T[:, 0:5],
-                     T[:, 5], T[:, 6:8], T[:, 8], T[:, 9:11], gg, clamp, has_frame,
-                     has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3], W[4], W[5],
-                     W[6], B[1], sc)
+                     int(T[0, 15]), T[0, 11:15], T[:, 5], T[:, 6:8], T[:, 8], T[:, 9:11], gg,
+                     clamp, has_frame, has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3],
+                     W[4], W[5], W[6], B[1], sc)
     move = 0.0
     for j in range(n):
         move = max(move, abs(q[j] - q0[j]) / s[j])
@@ -746,9 +841,9 @@ def _newton_command(a, C, q0, q, tol, max_iter, max_step, work, Hz):
     Status.SOFTENED_AWAY without a solve when some drop a_i >= 1."""
     N = a.shape[0]
     n = q.shape[0]
-    T = C[:11 * N].reshape((N, 11))
-    k0 = C[11 * N:16 * N].reshape((N, 5))
-    o = 16 * N
+    T = C[:16 * N].reshape((N, 16))        # T_COLS columns
+    k0 = C[16 * N:21 * N].reshape((N, 5))
+    o = 21 * N
     s = C[o:o + n]
     gg = C[o + n:o + 2 * n]
     clamp = C[o + 2 * n:o + 2 * n + 2]

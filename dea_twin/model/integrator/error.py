@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics_kernels import dC, law_terms, seg_rates, seg_scatter
+from ..dynamics_kernels import dC, seg_rates, seg_scatter
 from ..jit import jit_inline
+from ..kernels import law_terms
 from ..linalg import cho_solve
 from .stage import add_stage_rates
 
