@@ -50,6 +50,11 @@ AFTER_WARMUP = textwrap.dedent('''
     d.modes(2); d.linearize()
     d.reconfigure(dynamics='quasi_static'); d.advance(1e-3, activation=[1, 0, 0, 0, 0])
     d.reconfigure(dynamics='static'); d.update(activation=[0, 1, 0, 0, 0])
+    g = Twin(s.replace(membrane_model='neo_hookean')); g.update(activation=[0, 0.5, 0, 0, 0])
+    g.system.energy(np.array([0, 0.5, 0, 0, 0.0])).evaluate(g.state.q)
+    m = Twin(s.replace(**warmup.DYNAMIC, membrane_model='gent', electromechanics='maxwell',
+                       de_locking=50.0))
+    m.simulate(np.linspace(0, 1e-3, 3), voltage=[0, 2000, 0, 0, 0]); m.modes(2); m.linearize()
     print(sorted({name for name, _ in loaded() - before}))
 ''')
 

@@ -71,8 +71,25 @@ def _dynamic(scene: Scene) -> None:
             twin.linearize()
 
 
+def _materials(scene: Scene) -> None:
+    """MODEL.md 11's compiled paths: the statics with a segment law (the law's energy
+    kernel, from Python and inside the Newton kernels) and, in time, a law with
+    'maxwell' (one run of the stepper's law and Maxwell branches; their modes and
+    linearize take the compiled stage tangent)."""
+    on = np.zeros(scene.n)
+    on[0] = 1.0
+    twin = Twin(scene.replace(membrane_model='gent'))
+    twin.update(activation=on)
+    twin.system.energy(on).evaluate(twin.state.q)
+    twin = Twin(scene.replace(**{**DYNAMIC, 'membrane_model': 'neo_hookean',
+                                 'electromechanics': 'maxwell'}))
+    twin.simulate(np.linspace(0.0, 2e-3, 3), voltage=1000.0 * on)
+    twin.modes()
+    twin.linearize()
+
+
 PATHS: tuple[tuple[str, Callable[[Scene], None]], ...] = (
-    ('static', _static), ('trace', _trace), ('dynamic', _dynamic))
+    ('static', _static), ('trace', _trace), ('dynamic', _dynamic), ('materials', _materials))
 """Every compiled path: (name, run(scene))."""
 
 
