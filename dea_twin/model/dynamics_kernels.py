@@ -58,6 +58,15 @@ class Constants(NamedTuple):
 
 
 @jit_inline
+def capacitance_at(L, P, i):
+    """C_i [F] of taxel i at lengths L (N, 5): capk A^2, A = pi (2 r lbar + lbar^2)
+    (MODEL.md 5; the formula of :func:`electrodes`)."""
+    lbar = 0.5 * (L[i, 1] + L[i, 2])
+    A = np.pi * (2.0 * P.r[i] * lbar + lbar * lbar)
+    return P.capk[i] * A * A
+
+
+@jit_inline
 def capacitance_curvature(L, P, i):
     """(C'(lbar), C''(lbar)) [F/m, F/m^2] of taxel i at lengths L (N, 5): C = capk A^2,
     A = pi (2 r lbar + lbar^2), lbar the mean DE length (MODEL.md 5)."""
@@ -550,9 +559,7 @@ def powers(v, e, L, UX, UY, UT, a, level, P, dVda, W):
             elif t == 1 or t == 2:
                 dVda[i] -= 0.5 * drop * k0[i, t] * x * x
         if maxwell:
-            lbar = 0.5 * (L[i, 1] + L[i, 2])
-            A = np.pi * (2.0 * P.r[i] * lbar + lbar * lbar)
-            dVda[i] = P.capk[i] * A * A
+            dVda[i] = capacitance_at(L, P, i)
     return p
 
 
@@ -604,9 +611,7 @@ def stiffness_band(q, e, a, P, bT):
     C = np.empty(N)
     for i in range(N):
         vde[i] = P.V_full * np.sqrt(a[i])
-        lbar = 0.5 * (L[i, 1] + L[i, 2])
-        A = np.pi * (2.0 * P.r[i] * lbar + lbar * lbar)
-        C[i] = P.capk[i] * A * A
+        C[i] = capacitance_at(L, P, i)
     kw = np.empty((N, 5))
     l0w = np.empty((N, 5))
     et = np.empty((N, 4))
