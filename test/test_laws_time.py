@@ -192,3 +192,32 @@ def test_update_with_a_law_takes_the_compiled_newton_and_the_trust_region_s_answ
         kernels.set_backend(old)
     assert slow.ok
     assert_allclose(st.q, slow.q, rtol=0, atol=1e-12)
+
+
+def test_a_segment_past_locking_gives_the_stage_no_tension_to_take():
+    """The compiled fold (what every stage solves with) flags a Gent segment past its
+    locking stretch (returns False, NaN stiffness: the stage is NOT_FINITE and its step
+    cut) and takes one just short of it; a configuration past locking has V = +inf and
+    no stiffness (modes refuse it with SceneError)."""
+    from dea_twin.model import dynamics_kernels as kern
+    from dea_twin.model.laws import locking_stretch
+    twin = _near_locking_twin()
+    dsys = twin.clock.dynamic
+    P = dsys.packed()
+    N = dsys.N
+    out = [np.empty((N, 5)), np.empty((N, 5)), np.empty((N, 5)), np.empty(N)]
+    lock = float(locking_stretch(J_NEAR))
+    L = dsys.lengths(twin.state.q)
+    for factor, finite in ((1.0 - 1e-6, True), (1.0 + 1e-9, False), (1.5, False)):
+        L2 = L.copy()
+        L2[1, 1] = dsys.l0[1, 1] * lock * factor
+        ok = kern.fold(L2, np.zeros(N), np.zeros((N, 4)), 0.0, P, *out)
+        assert ok == finite
+        assert np.isfinite(out[0][1, 1]) == finite
+        assert np.all(np.isfinite(np.delete(out[0].reshape(-1), 5 + 1)))
+    q = twin.state.q.copy()
+    q[dsys.stroke_index[1]] += 0.01                # spacer 2 lifted 1 cm: its DEs locked
+    e = dsys.relaxed(twin.state.q)
+    assert dsys.potential(q, np.zeros(N), e) == np.inf
+    with pytest.raises(SceneError, match='locking'):
+        dsys.stiffness(q, np.zeros(N), e)
