@@ -4,8 +4,9 @@ Two backends compute :meth:`dea_twin.model.energy.Energy.evaluate`:
 
 * ``'numpy'``: the batched numpy path of energy.py (every constitutive law);
 * ``'numba'``: one fused loop over the taxels that writes the gradient and the
-  LAPACK upper band directly, for the paper's laws (membrane_model and
-  bias_model both 'linear'); other laws fall back to numpy.
+  LAPACK upper band directly, for linear bias springs and the membrane laws
+  'linear' (the paper's), 'neo_hookean' and 'gent' (:func:`_evaluate_law`; MODEL.md
+  11); 'tension_only' and the bistable bias fall back to numpy.
 
 The backend is chosen once at import: ``numba`` when it imports, else ``numpy``;
 the environment variable ``DEA_TWIN_BACKEND=numpy`` (or :func:`set_backend`)
