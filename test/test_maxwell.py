@@ -62,7 +62,7 @@ def test_enthalpy_gradient_and_hessian_against_differences(law):
     h = _steps(twin)
     for v in (VOLTS, np.array([6100.0, 800.0, 3900.0])):
         e = twin.system.energy(np.zeros(3), voltage=v)
-        assert e.voltage is not None and not e.paper_laws
+        assert e.voltage is not None and not kernels.supports(e)
         V, g, band = e.evaluate(q)
         H = band_to_dense(band)
         g_fd = _fd(e.value, q, h)

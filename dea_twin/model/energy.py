@@ -25,7 +25,7 @@ capacitance of taxel i over its two DE lengths (dea_twin/model/laws.py,
 column's phi', phi'' (so :func:`pair_kernel` and the spacer's curvature term carry it),
 and the cross term between DE_i1 and DE_i2, -1/2 v^2 d2C (g1 g2^T + g2 g1^T) with
 g_a = J_a^T e_a, is added to taxel i's local block. Such an energy is evaluated on the
-numpy path only (``paper_laws`` False): the compiled kernels know no voltage. With
+numpy path only (``kernels.supports`` False): the compiled kernels know no voltage. With
 every v_i = 0 the voltage is None and the energy is the old model exactly.
 
 The Hessian is returned in LAPACK upper band storage, shape (BANDWIDTH + 1, n) = (11, n),
@@ -256,12 +256,6 @@ class Energy:
         red.gravity_gradient = None
         return red
 
-    @property
-    def paper_laws(self) -> bool:
-        """True for the paper's laws: linear membranes and linear bias springs, and no
-        voltage of the Maxwell coupling (the compiled kernels cover exactly these)."""
-        return self.membrane_model == 'linear' and not self.bistable and self.voltage is None
-
     def _laws(self, l: np.ndarray):
         """(N, 5) energy phi and its l-derivatives of every two-point element: the
         membrane columns by ``membrane_model`` (dea_twin/model/laws.py), the bias column
@@ -306,8 +300,8 @@ class Energy:
 
         Returns (V, g, H_band), with None for what was not asked for.
         """
-        # Backend switch (dea_twin.model.kernels): the compiled kernel for the paper's laws.
-        if _kernels.backend() == 'numba' and self.paper_laws:
+        # Backend switch (dea_twin.model.kernels): the compiled kernel for the laws it covers.
+        if _kernels.backend() == 'numba' and _kernels.supports(self):
             return _kernels.evaluate(self, q, order)
         X = self.geometry.local(q)
         u, c = self._separations(X)
