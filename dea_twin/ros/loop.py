@@ -88,8 +88,8 @@ def lockstep(env: dict, steps: int) -> dict:
         wall = time.perf_counter() - t0
         states = got[first:]
     finally:
+        _stop(proc)             # first: a client that fails to close must not leak a twin
         node.destroy_node()
-        _stop(proc)
     stamps = [_stamp_ns(m) for m in states]
     return {'steps': steps, 'states': len(states), 'wall_s': wall,
             'ms_per_step': 1e3 * wall / max(len(states), 1),
@@ -109,8 +109,8 @@ def real_time(env: dict, seconds: float) -> dict:
         _wait(node, lambda: False, seconds)
         states = got[first:]
     finally:
+        _stop(proc)             # first: a client that fails to close must not leak a twin
         node.destroy_node()
-        _stop(proc)
     return {'seconds': seconds, **_delivery([_stamp_ns(m) for m in states])}
 
 
@@ -153,8 +153,8 @@ def closed_loop(env: dict, seconds: float) -> dict:
         answering[0] = False
         states = got[first:]
     finally:
+        _stop(proc)             # first: a client that fails to close must not leak a twin
         node.destroy_node()
-        _stop(proc)
     rec = _delivery([_stamp_ns(m) for m in states])
     rec.update(seconds=seconds, commands=len(states),
                simulated_per_wall=(rec['steps_spanned'] * 1e-3 / wall) if wall > 0 else float('nan'))
