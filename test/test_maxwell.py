@@ -21,7 +21,6 @@ from dea_twin.model.geometry import BLOCK, Q_BX, Q_EX, Q_TH
 from dea_twin.model.linalg import band_to_dense
 from dea_twin.model.sensing import capacitance
 from dea_twin.model.status import Status
-from dea_twin.model.system import System
 from dea_twin.model.twin import Twin
 
 EPS0 = 8.8541878128e-12

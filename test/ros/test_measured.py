@@ -15,9 +15,8 @@ import math
 import pathlib
 
 import numpy as np
-import pytest
 import yaml
-from conftest import ROOT, SCENE, diag_values
+from conftest import ROOT, diag_values
 from test_node import _call
 
 from dea_twin.ros.topics import COMMAND_QOS, STATE_QOS
