@@ -139,7 +139,7 @@ def test_bistable_bias_is_still_refused_with_its_message():
         twin.simulate([0.001], voltage=VOLTAGE)
 
 
-# -- the laws in the compiled statics (kernels._evaluate_law, the compiled Newton) -------
+# -- the laws in the compiled statics (kernels._evaluate, the compiled Newton) -------
 @pytest.mark.parametrize('law', ['neo_hookean', 'gent'])
 def test_compiled_energy_of_a_law_is_the_numpy_energy_to_rounding(law):
     from dea_twin.model import kernels

@@ -166,7 +166,11 @@ class DynamicSystem:
         self.scaling = sc
         kF = (terms.k_frame if terms.k_frame is not None else np.zeros(N))
         gg = (terms.gravity_gradient if terms.gravity_gradient is not None else np.zeros(n))
-        f = np.ascontiguousarray
+        # Fresh C-contiguous writeable copies: the energy kernel takes r .. clamp with the
+        # types kernels.Packed gives them, so the statics and the stepper share its one
+        # compiled specialisation (a read-only array is a type of its own to numba).
+        def f(a, dtype=float):
+            return np.array(a, dtype=dtype, order='C')
         self._packed = Constants(
             k0=self.k0, l0=self.l0, r=f(s.spacer_radius, dtype=float),
             H=f(self.geometry.bias_anchor, dtype=float), kF=f(kF, dtype=float),

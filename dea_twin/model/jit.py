@@ -17,6 +17,26 @@ formulas). Five kinds, one compile option set:
 ``jit_fast``, ``jit_fast_borrowed``
     reassociation allowed (:data:`FASTMATH`: vectorised dot products; no NaN/inf
     assumptions), with or without numba's runtime.
+
+Compiling once (issue 17: a cold compile of every path took 445 s, now ~100 s; the
+numbers are ``python -m dea_twin.bench.compile``'s). numba compiles one specialisation
+of a kernel per tuple of argument *types*, and a type here is finer than it looks:
+
+* a constant passed to a compiled (not inlined) kernel is a type of its own: ``f(x, 2)``
+  and ``f(x, n)`` compile ``f`` twice (``Literal[int](2)`` and ``int64``). Pass
+  ``int(2)`` / ``bool(c)``: a plain int64 / bool;
+* an array's layout and flags count: a strided column ``T[:, 5]`` ('A'), a transposed
+  view ('F') and a read-only array are three more types than a C-contiguous writeable
+  one. The kernels take their constants as C-contiguous writeable arrays only
+  (kernels.Packed's flat blocks, dynamics.DynamicSystem's copies).
+
+The energy kernel cost ~11 s per specialisation and had 9 of them. Inlining
+(``jit_inline``) a large function is costly too: numba types the inlined body again at
+each call site (kernels._evaluate's body inlined into two wrappers took 19 s to compile
+where the body alone takes 9 s). A call instead of an inlined unit costs run time in
+the stepper, though: measured (interleaved, 150 rounds) the 50 ms N = 3 step response
+took 10 % longer with its per-step units (stages, error norm, events, outputs) called,
+22 % with the per-stage segment kernels called too, so the stepper's units stay inlined.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ Two backends compute :meth:`dea_twin.model.energy.Energy.evaluate`:
 * ``'numpy'``: the batched numpy path of energy.py (every constitutive law);
 * ``'numba'``: one fused loop over the taxels that writes the gradient and the
   LAPACK upper band directly, for linear bias springs and the membrane laws
-  'linear' (the paper's), 'neo_hookean' and 'gent' (:func:`_evaluate_law`; MODEL.md
+  'linear' (the paper's), 'neo_hookean' and 'gent' (:func:`_evaluate`; MODEL.md
   11); 'tension_only' and the bistable bias fall back to numpy.
 
 The backend is chosen once at import: ``numba`` when it imports, else ``numpy``;
@@ -98,9 +98,9 @@ def set_backend(name: str) -> str:
 # 'tension_only', whose kink the trust region handles.
 LAW_CODES = {name: code for code, name in enumerate(MEMBRANE_LAWS)}
 COMPILED_LAWS = ('linear', 'neo_hookean', 'gent')
-# Columns of Packed.T: l0 (5) | r | H (2) | kF | HF (2) | Gent's J_m of the 4 membrane
-# columns | the law's code.
-T_COLS = 16
+# Packed.T, flat: the blocks l0 (N, 5) | r (N,) | H (N, 2) | kF (N,) | HF (N, 2), then Gent's
+# J_m of the 4 membrane columns (4,) and the law's code (1,): T_PER_TAXEL N + T_TAIL entries.
+T_PER_TAXEL, T_TAIL = 11, 5
 
 
 def supports(energy) -> bool:
@@ -123,25 +123,32 @@ class Packed:
         geo = energy.geometry
         N = geo.scene.n
         self.n_taxels, self.n = N, energy.n
-        self.l0 = np.ascontiguousarray(energy.l0, dtype=float)
-        self.r = np.ascontiguousarray(energy.r, dtype=float)
-        self.H = np.ascontiguousarray(geo.bias_anchor, dtype=float)
         self.has_frame = energy.k_frame is not None
-        self.kF = (np.ascontiguousarray(energy.k_frame, dtype=float) if self.has_frame
-                   else np.zeros(N))
-        self.HF = np.ascontiguousarray(energy.frame_anchor, dtype=float)
         self.has_gravity = energy.gravity_gradient is not None
-        self.gg = (np.ascontiguousarray(energy.gravity_gradient, dtype=float)
-                   if self.has_gravity else np.zeros(energy.n))
-        self.clamp = np.ascontiguousarray(geo.clamp_right, dtype=float)
         # The membrane law (LAW_CODES) and Gent's J_m of S_i1, DE_i1, DE_i2, S_i2 (4,).
         self.law = LAW_CODES[energy.membrane_model]
-        self.lock = np.ascontiguousarray(energy.locking, dtype=float)
-        # The per-taxel constants in one array, for the compiled solve's short argument list
-        # (numba's dispatch costs ~0.1 us per argument): T (N, T_COLS) = l0 | r | H | kF |
-        # HF | lock | law (the last two the same on every row).
-        self.T = np.column_stack((self.l0, self.r, self.H, self.kF, self.HF,
-                                  np.tile(self.lock, (N, 1)), np.full(N, float(self.law))))
+        # The per-taxel constants in one flat array T (T_PER_TAXEL N + T_TAIL,), for the
+        # compiled solve's short argument list (numba's dispatch costs ~0.1 us per
+        # argument); l0 .. lock are views of its blocks. So every kernel sees them with one
+        # type, C-contiguous and writeable, whether a Python call or _newton_short passes
+        # them (a strided column of a table, or a read-only array, is a type of its own
+        # to numba: one more specialisation of the energy kernel each, ~10 s of compiling).
+        kF = energy.k_frame if self.has_frame else np.zeros(N)
+        self.T = np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in (
+            energy.l0, energy.r, geo.bias_anchor, kF, energy.frame_anchor, energy.locking,
+            [self.law])])
+        self.l0, self.r, self.H, self.kF, self.HF, self.lock = getattr(_blocks, "py_func", _blocks)(self.T, N)
+        self.gg = (np.array(energy.gravity_gradient, dtype=float) if self.has_gravity
+                   else np.zeros(energy.n))
+        self.clamp = np.array(geo.clamp_right, dtype=float)
+
+
+@jit_inline
+def _blocks(T, N):
+    """The views (l0 (N, 5), r (N,), H (N, 2), kF (N,), HF (N, 2), lock (4,)) of a flat T
+    (see :class:`Packed`)."""
+    return (T[:5 * N].reshape((N, 5)), T[5 * N:6 * N], T[6 * N:8 * N].reshape((N, 2)),
+            T[8 * N:9 * N], T[9 * N:11 * N].reshape((N, 2)), T[11 * N:11 * N + 4])
 
 
 def packed(energy) -> Packed:
@@ -158,15 +165,10 @@ def evaluate(energy, q: np.ndarray, order: int = 2):
     p = packed(energy)
     q = np.ascontiguousarray(q, dtype=float)
     g = np.empty(p.n) if order >= 1 else np.empty(0)
-    band = np.empty((BANDWIDTH + 1, p.n)) if order >= 2 else np.empty((BANDWIDTH + 1, 0))
-    if p.law == 0:
-        V = _evaluate(q, _k(energy), p.l0, p.r, p.H, p.kF, p.HF, p.gg, p.clamp, p.has_frame,
-                      p.has_gravity, order, g, band.T, local_scratch())
-    else:
-        V = _evaluate_law(q, _k(energy), p.l0, p.law, p.lock, p.r, p.H, p.kF, p.HF, p.gg,
-                          p.clamp, p.has_frame, p.has_gravity, order, g, band.T,
-                          local_scratch())
-    return V, (g if order >= 1 else None), (band if order >= 2 else None)
+    bT = np.empty((p.n if order >= 2 else 0, BANDWIDTH + 1))
+    V = _evaluate(q, _k(energy), p.l0, p.law, p.lock, p.r, p.H, p.kF, p.HF, p.gg, p.clamp,
+                  p.has_frame, p.has_gravity, int(order), g, bT, local_scratch())
+    return V, (g if order >= 1 else None), (bT.T if order >= 2 else None)
 
 
 def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale: float,
@@ -196,11 +198,11 @@ def command_constants(template, s: np.ndarray, e_ref: float, norm_scale: float,
                       drop: float) -> np.ndarray:
     """Everything :func:`newton_solve_command` takes that is fixed for a scene, in one array
     (numba's dispatch costs ~0.05 us per argument: 18 were half the dispatch of a warm
-    N = 3 update): ``template``'s per-taxel constants T (N, T_COLS) (see Packed) and stiffness
+    N = 3 update): ``template``'s per-taxel constants T (flat, see Packed) and stiffness
     table (N, 5), then s (n,), the gravity gradient (n,), the right clamp (2,), and drop,
     e_ref, norm_scale, has_frame, has_gravity (1 or 0). Build it once per scene."""
     p = template.packed()
-    return np.concatenate((p.T.ravel(), np.ascontiguousarray(template.k, dtype=float).ravel(),
+    return np.concatenate((p.T, np.ascontiguousarray(template.k, dtype=float).ravel(),
                            s, p.gg, p.clamp, [drop, e_ref, norm_scale, float(p.has_frame),
                                               float(p.has_gravity)]))
 
@@ -342,7 +344,8 @@ def free_slot(i, N, a):
 # gradient, a column of the Cholesky factor (BANDWIDTH + 1 = N_LOCAL entries), then its
 # Hessian (N_LOCAL rows).
 SCRATCH_X, SCRATCH_G, SCRATCH_L, SCRATCH_H = 0, 1, 2, 3
-SCRATCH_ROWS = 14
+SCRATCH_LAW = SCRATCH_H + N_LOCAL
+SCRATCH_ROWS = SCRATCH_LAW + 1
 
 
 @_jit
@@ -437,45 +440,17 @@ def law_terms(law, l, k, l0, J):
             c * (ddI / room + dI * dI / (J * room * room)))
 
 
-# _evaluate's stand-in for the Gent parameters under the paper's laws (never read).
-_NO_LOCK = np.ones(4)
-
-
 @jit_borrowed
-def _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g, bT, sc):
-    """V(q); fills g (n,) for order >= 1 and, for order 2, bT (n, 11), the transpose of the
-    upper band: bT[j, u + i - j] = H[i, j] (contiguous per column, for the Cholesky).
-    sc: :func:`local_scratch`. The paper's linear springs: :func:`_energy_core` with the
-    law 0 a constant, so its law branches fold away at compile time."""
-    return _energy_core(q, k, l0, 0, _NO_LOCK, r, Hb, kF, HF, gg, clamp, has_frame,
-                        has_gravity, order, g, bT, sc)
-
-
-@jit_borrowed
-def _evaluate_law(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
-                  g, bT, sc):
-    """:func:`_evaluate` with the membrane segments (S_i1, DE_i1, DE_i2, S_i2) by the law of
-    code ``law`` (:func:`law_terms`; lock (4,) Gent's J_m of those columns): V = +inf past
-    Gent's locking (its gradient NaN), which the Newton kernels reject."""
-    return _energy_core(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
-                        order, g, bT, sc)
-
-
-@jit_inline
-def _evaluate_any(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
-                  g, bT, sc):
-    """:func:`_evaluate` for law 0, else :func:`_evaluate_law` (one branch per call)."""
-    if law == 0:
-        return _evaluate(q, k, l0, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g,
-                         bT, sc)
-    return _evaluate_law(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
-                         order, g, bT, sc)
-
-
-@jit_inline
-def _energy_core(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order,
-                 g, bT, sc):
-    """The body of :func:`_evaluate` and :func:`_evaluate_law` (see there)."""
+def _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g,
+              bT, sc):
+    """V(q) [J]; fills g (n,) for order >= 1 and, for order 2, bT (n, 11), the transpose of
+    the upper band: bT[j, u + i - j] = H[i, j] (contiguous per column, for the Cholesky).
+    sc: :func:`local_scratch`. The membrane segments (S_i1, DE_i1, DE_i2, S_i2) by the law
+    of code ``law`` (:func:`law_terms`, once per segment before the unrolled element loop;
+    lock (4,) Gent's J_m of those columns; 0: the paper's linear springs, every law branch
+    skipped): V = +inf past Gent's locking (its gradient NaN), which the Newton kernels
+    reject. Every caller passes the same argument types (C-contiguous writeable float64
+    arrays, int64 ``law`` and ``order``: see dea_twin/model/jit.py), so it compiles once."""
     N = r.shape[0]
     n = q.shape[0]
     u = BANDWIDTH
@@ -485,7 +460,8 @@ def _energy_core(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_g
         bT[:, :] = 0.0
     X = sc[SCRATCH_X]
     gl = sc[SCRATCH_G]
-    Hl = sc[SCRATCH_H:]
+    Hl = sc[SCRATCH_H:SCRATCH_H + N_LOCAL]
+    LT = sc[SCRATCH_LAW]        # (phi, phi', phi'') of the four membrane segments, by law
     # (tail slot x, head slot x) of the five springs; -1: no tail (the bias anchor).
     tails, heads = SPRING_TAILS, SPRING_HEADS
     V = 0.0
@@ -501,13 +477,19 @@ def _energy_core(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_g
             Hl[:, :] = 0.0
         fth0 = 0.0
         fth1 = 0.0
+        if law != 0:
+            for t in range(4):
+                ux, uy = separation(X, t, rc0, rc1, Hb[i])
+                LT[t], LT[4 + t], LT[8 + t] = law_terms(law, np.sqrt(ux * ux + uy * uy),
+                                                        k[i, t], l0[i, t], lock[t])
         for t in literal_unroll(SPRING_KINDS):
             ta, hd = tails[t], heads[t]
             ux, uy = separation(X, t, rc0, rc1, Hb[i])
             ll = np.sqrt(ux * ux + uy * uy)
             if law != 0 and t < 4:
-                phi, dphi, kk = law_terms(law, ll, k[i, t], l0[i, t], lock[t])
-                V += phi
+                V += LT[t]
+                dphi = LT[4 + t]
+                kk = LT[8 + t]
             else:
                 st = ll - l0[i, t]
                 kk = k[i, t]
@@ -629,8 +611,8 @@ def _tangent(q, s, e_ref, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame,
     # g, band, dinv: work arrays (see _scratch). Hz: (n, 11) transposed scaled band at q.
     # law, lock: the membrane law's code and Gent's J_m (4,) (Packed).
     n = q.shape[0]
-    out[0] = _evaluate_any(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame,
-                           has_gravity, 2, g, band, sc)
+    out[0] = _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
+                       int(2), g, band, sc)
     for j in range(n):
         gz[j] = g[j] * s[j] / e_ref
         p[j] = -gz[j]
@@ -676,8 +658,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, law, lock, 
     # law, lock: the membrane law's code and Gent's J_m (4,) (Packed; V = inf past locking:
     # NOT_FINITE at q0, a rejected step after it, so the trust region decides).
     n = q.shape[0]
-    V = _evaluate_any(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, 2,
-                      g, band, sc)
+    V = _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, int(2),
+                  g, band, sc)
     evaluations = 1
     iterations = 0
     status = Status.FALLBACK.value
@@ -716,8 +698,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, law, lock, 
         for j in range(n):
             dq[j] = s[j] * p[j]
         _arc_step(q, dq, Hb, q_try)
-        V_try = _evaluate_any(q_try, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame,
-                              has_gravity, 2, g_try, b_try, sc)
+        V_try = _evaluate(q_try, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame,
+                          has_gravity, int(2), g_try, b_try, sc)
         evaluations += 1
         for t in range(pins.shape[0]):
             g_try[pins[t]] = 0.0
@@ -730,8 +712,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, law, lock, 
         band, b_try = b_try, band
     if status != Status.CONVERGED:  # converged: gz, Hz are those at q; else band may be factorised
         if np.isfinite(V):
-            _evaluate_any(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame,
-                          has_gravity, 2, g, band, sc)
+            _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
+                      int(2), g, band, sc)
         _scale(g, band, s, e_ref, gz, Hz)
     out[0] = iterations
     out[1] = evaluations
@@ -825,10 +807,12 @@ def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_i
     B = work[7 * n:o_out].reshape((2, n, BANDWIDTH + 1))
     out = work[o_out:o_out + 7]
     sc = work[o_sc:size].reshape((SCRATCH_ROWS, N_LOCAL))
-    status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, T[:, 0:5],
-                     int(T[0, 15]), T[0, 11:15], T[:, 5], T[:, 6:8], T[:, 8], T[:, 9:11], gg,
-                     clamp, has_frame, has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3],
-                     W[4], W[5], W[6], B[1], sc)
+    N = (n + 2) // 9
+    l0, r, H, kF, HF, lock = _blocks(T, N)
+    status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0,
+                     int(T[T_PER_TAXEL * N + 4]), lock, r, H, kF, HF, gg, clamp, has_frame,
+                     has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3], W[4], W[5], W[6],
+                     B[1], sc)
     move = 0.0
     for j in range(n):
         move = max(move, abs(q[j] - q0[j]) / s[j])
@@ -844,9 +828,10 @@ def _newton_command(a, C, q0, q, tol, max_iter, max_step, work, Hz):
     Status.SOFTENED_AWAY without a solve when some drop a_i >= 1."""
     N = a.shape[0]
     n = q.shape[0]
-    T = C[:16 * N].reshape((N, 16))        # T_COLS columns
-    k0 = C[16 * N:21 * N].reshape((N, 5))
-    o = 21 * N
+    o = T_PER_TAXEL * N + T_TAIL
+    T = C[:o]
+    k0 = C[o:o + 5 * N].reshape((N, 5))
+    o += 5 * N
     s = C[o:o + n]
     gg = C[o + n:o + 2 * n]
     clamp = C[o + 2 * n:o + 2 * n + 2]

@@ -126,7 +126,7 @@ def march(y, t, h, task, P, tab, out, mem, w):
     level = task.level
     stats = out.stats
     start(y, t, task, P, mem, w)
-    k_out = steps = rejected = newton = failed = factorisations = 0
+    k_out = steps = rejected = newton = failed = factorisations = int(0)
     code = OK
     # the stepper's memory from call to call (the factor in mem.bT, mem.dinv for c_factor)
     w.factor[0] = 1 if mem.flags[M_FACTOR] > 0.0 else 0
