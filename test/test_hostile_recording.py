@@ -307,13 +307,13 @@ def preloaded():
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot  # noqa: F401
-    import rclpy.serialization  # noqa: F401
-    import std_msgs.msg  # noqa: F401
 
     import dea_twin.cli.inspect  # noqa: F401
     import dea_twin.cli.plot  # noqa: F401
     import dea_twin.cli.recover  # noqa: F401
     import dea_twin.recording.recover  # noqa: F401
+    from dea_twin.recording.samples import typestore
+    typestore()                     # plot's decoder, made once (rosbags' Jazzy types)
 
 
 # -- the cases --------------------------------------------------------------------------------

@@ -25,40 +25,27 @@ How rows are made, by the fit's scene (the same scene the fit starts from):
     steps of one batch (one step at real_time_factor 1 on an idle machine): fit a
     time series from a lockstep recording where the timing matters.
 
-The messages are decoded with the ``rosbags`` type store for Jazzy (pure Python, no ROS
-environment needed), read with the project's truncation-tolerant reader.
+The messages are decoded by :mod:`dea_twin.recording.samples` (the ``rosbags`` type store
+for Jazzy: pure Python, no ROS environment needed; the project's truncation-tolerant
+reader), whose RecordingError becomes a DataError naming the recording.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 
 import numpy as np
 
 from ..model.text import printable
 from ..recording.errors import RecordingError
-from ..recording.reader import iter_messages
+from ..recording.samples import COMMANDS, F64, OUTPUTS, Sample, preferred, read_samples
 from .data import MAX_ROWS, FitData
 from .errors import DataError
 
-F64 = 'std_msgs/msg/Float64MultiArray'
-JOINT_STATE = 'sensor_msgs/msg/JointState'
-COMMAND_TOPICS = ('voltage', 'activation')
-# the last name of an output topic -> (FitData output, stamped)
-OUTPUT_TOPICS = {'strokes_stamped': ('stroke', True), 'capacitance_stamped': ('capacitance', True),
-                 'strokes': ('stroke', False), 'capacitance': ('capacitance', False)}
+# the recorded output (recording.samples.OUTPUTS) -> its FitData output name
+FIT_OUTPUTS = {'strokes': 'stroke', 'capacitance': 'capacitance'}
 # two stamps of one step [ns]: the node stamps epoch + round(t * 1e9)
 STAMP_SLACK_NS = 2
-
-
-@dataclass(frozen=True)
-class Sample:
-    """One decoded message: its time [ns] (header stamp or log time), log time [ns], values."""
-
-    time_ns: int
-    log_ns: int
-    values: tuple[float, ...]
 
 
 def is_recording(path: str | os.PathLike) -> bool:
@@ -67,46 +54,17 @@ def is_recording(path: str | os.PathLike) -> bool:
     return os.path.isdir(p) or p.lower().endswith('.mcap')
 
 
-def _typestore():
-    from rosbags.typesys import Stores, get_typestore
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
-def _samples(path: str) -> tuple[dict[str, list[Sample]], dict[str, list[Sample]], str]:
-    """(commands by kind, outputs by 'stroke'/'capacitance' + stamped flag, source)."""
+def _samples(path: str) -> tuple[dict[str, list[Sample]], dict[tuple[str, bool], list[Sample]],
+                                 str]:
+    """(commands by kind, outputs by (quantity, stamped), source); at most 4 MAX_ROWS
+    messages (a fit reads at most a recording of that size)."""
     source = printable(os.fspath(path), 120)
-    ts = _typestore()
-    commands: dict[str, list[Sample]] = {}
-    outputs: dict[str, list[Sample]] = {}
-    count = 0
     try:
-        for m in iter_messages(path):
-            name = m.output_name
-            if name in COMMAND_TOPICS and m.type == F64:
-                key = name
-            elif name in OUTPUT_TOPICS and m.type == (JOINT_STATE if OUTPUT_TOPICS[name][1] else F64):
-                key = name
-            else:
-                continue
-            count += 1
-            if count > 4 * MAX_ROWS:
-                raise DataError(f'{source}: more than {4 * MAX_ROWS} command and output messages '
-                                '(a fit reads at most a recording of that size)')
-            try:
-                msg = ts.deserialize_cdr(m.data, m.type)
-            except Exception as e:          # rosbags raises several types on bad CDR
-                raise DataError(f'{source}: message on {printable(m.topic, 80)} at log time '
-                                f'{m.log_time_ns} ns is not a valid {m.type} '
-                                f'({type(e).__name__})') from None
-            if m.type == JOINT_STATE:
-                st = msg.header.stamp
-                s = Sample(int(st.sec) * 1_000_000_000 + int(st.nanosec), m.log_time_ns,
-                           tuple(float(v) for v in msg.position))
-            else:
-                s = Sample(m.log_time_ns, m.log_time_ns, tuple(float(v) for v in msg.data))
-            (commands if key in COMMAND_TOPICS else outputs).setdefault(key, []).append(s)
+        recorded = read_samples(path, COMMANDS + OUTPUTS, limit=4 * MAX_ROWS)
     except RecordingError as e:
         raise DataError(f'{source}: {e}') from None
+    commands = {q: recorded[q, False] for q in COMMANDS if (q, False) in recorded}
+    outputs = {k: v for k, v in recorded.items() if k[0] in OUTPUTS}
     return commands, outputs, source
 
 
@@ -121,15 +79,11 @@ def _command_kind(commands: dict[str, list[Sample]], source: str) -> str:
     return kinds[0]
 
 
-def _output_series(outputs: dict[str, list[Sample]], source: str, stamped_only: bool
-                   ) -> dict[str, list[Sample]]:
-    """output name -> samples in time order: the stamped topic where recorded."""
-    out: dict[str, list[Sample]] = {}
-    for topic, (name, stamped) in OUTPUT_TOPICS.items():
-        if topic in outputs and name not in out:
-            if stamped_only and not stamped:
-                continue
-            out[name] = sorted(outputs[topic], key=lambda s: s.time_ns)
+def _output_series(outputs: dict[tuple[str, bool], list[Sample]], source: str,
+                   stamped_only: bool) -> dict[str, list[Sample]]:
+    """FitData output name -> samples in time order: the stamped topic where recorded."""
+    chosen = preferred(outputs, stamped_only=stamped_only)
+    out = {FIT_OUTPUTS[q]: chosen[q][1] for q in OUTPUTS if q in chosen}
     if not out:
         what = ('.../strokes_stamped or .../capacitance_stamped (JointState: a twin in time '
                 'needs its stamps)' if stamped_only else
@@ -186,7 +140,7 @@ def _in_time(kind: str, cmds: list[Sample], outs: dict[str, list[Sample]], n: in
     steps = [s for s in steps if s.time_ns in kept]
     dt_ns = int(round(time_step * 1e9))
     cmds = sorted(cmds, key=lambda s: s.log_ns)
-    zero = Sample(0, 0, (0.0,) * n)
+    zero = Sample(0, 0, np.zeros(n), n)
     if lockstep:
         # one step per command message: the j-th message acts on step j; a node publishes
         # its start's state (step 0, t = 0) too, when the recorder was up to hear it

@@ -5,8 +5,12 @@ BAG is a rosbag2 bag folder or a bare MCAP file (also a truncated one).
 Topics are found by their last name component (``.../activation``,
 ``.../voltage``, ``.../strokes``, ``.../capacitance``, and the stamped
 ``.../strokes_stamped``, ``.../capacitance_stamped``), so a namespaced or
-remapped twin plots too. Messages are decoded with
-``rclpy.serialization.deserialize_message``.
+remapped twin plots too; the measured outputs of MODEL.md 12 (``.../measured/strokes``,
+``.../measured/capacitance`` and their stamped ``.../measured/joint_states``,
+``.../measured/capacitance_stamped``) are drawn dashed beside the exact ones, in the
+same colour per taxel. The messages are decoded by :mod:`dea_twin.recording.samples`
+(the ``rosbags`` type store; a payload that is not valid CDR of its type is refused
+with one line naming the topic and the message).
 
 **Which time.** A stamped topic (a ``sensor_msgs/JointState`` with the values as
 ``position``) is plotted against its header stamps: the twin's own clock, the simulated
@@ -22,25 +26,20 @@ base starts at its own first message.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import stat
-import sys
-from collections import defaultdict
-from typing import Iterator, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from ..recording.errors import RecordingError
 from ..model.text import printable
-from ..recording.reader import RecordedMessage, iter_messages
+from ..recording.errors import RecordingError
+from ..recording.samples import QUANTITIES, Sample, preferred, read_samples
 from .common import replacing
 
-F64 = 'std_msgs/msg/Float64MultiArray'
-JOINT_STATE = 'sensor_msgs/msg/JointState'
-STAMPED_SUFFIX = '_stamped'
 HEADER_TIME = 'header stamp (the twin\'s clock)'
 LOG_TIME = 'log time (received)'
+MEASURED = 'measured/'          # the measured form of a panel's quantity: MEASURED + key
 # Lines drawn per panel: matplotlib takes ~1 ms per line and legend entry, so a recording
 # of a 200 000-taxel twin took minutes (and the values of every taxel were kept); the
 # first MAX_TAXELS_PLOTTED taxels are drawn and the panel says how many there are.
@@ -69,77 +68,29 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 
 
 def read_series(path: str) -> dict[str, Series]:
-    """{'activation'|'voltage'|'strokes'|'capacitance': Series}; for each quantity its
-    stamped topic (header stamps) when the recording has one, else its unstamped topic
-    (log times).
+    """{quantity: Series} for the quantities of recording.samples.QUANTITIES recorded
+    ('activation', 'voltage', 'strokes', 'capacitance', 'measured/strokes',
+    'measured/capacitance', in that order); for each its stamped topic (header stamps)
+    when the recording has one, else its unstamped topic (log times).
 
-    RecordingError naming the topic and message when a payload is not valid CDR of its
-    type (rclpy raises RMWError and its type support prints to fd 2: both kept off).
+    RecordingError naming the topic and message when a payload is not valid CDR of its type.
     """
-    from ..ros.recorder import message_class
-
-    keys = {p[0] for p in PANELS}
-    classes = {F64: message_class(F64), JOINT_STATE: message_class(JOINT_STATE)}
-    rows: dict[tuple[str, bool], list[tuple[int, list[float], int]]] = defaultdict(list)
-    with _quiet_stderr():
-        for m in iter_messages(path):
-            name = m.output_name
-            stamped = name.endswith(STAMPED_SUFFIX) and m.type == JOINT_STATE
-            key = name[:-len(STAMPED_SUFFIX)] if stamped else name
-            if key not in keys or not (stamped or m.type == F64):
-                continue
-            msg = _decode(m, classes[m.type], len(rows[key, stamped]))
-            if stamped:
-                t, values = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, msg.position
-            else:
-                t, values = m.log_time_ns, msg.data
-            rows[key, stamped].append((t, list(values[:MAX_TAXELS_PLOTTED]), len(values)))
-    chosen = {key: stamped for key, stamped in sorted(rows)}      # True (stamped) sorts last
-    t0 = {stamped: min(r[0] for k, s in chosen.items() if s == stamped for r in rows[k, s])
-          for stamped in set(chosen.values())}
-    return {key: _series(rows[key, stamped], t0[stamped], stamped)
-            for key, stamped in chosen.items()}
+    chosen = preferred(read_samples(path, max_values=MAX_TAXELS_PLOTTED))
+    t0 = {stamped: min(s.time_ns for st, samples in chosen.values() if st == stamped
+                       for s in samples)
+          for stamped in {st for st, _ in chosen.values()}}
+    return {q: _series(chosen[q][1], t0[chosen[q][0]], chosen[q][0])
+            for q in QUANTITIES if q in chosen}
 
 
-def _series(rows: list[tuple[int, list[float], int]], t0: int, stamped: bool) -> Series:
-    """The rows (time [ns], values, taxels) of one topic as a Series, in time order."""
-    rows = sorted(rows, key=lambda r: r[0])          # stamps may arrive out of order
-    n = max(len(r[1]) for r in rows)
-    v = np.full((len(rows), n), np.nan)
-    for i, (_, vals, _) in enumerate(rows):
-        v[i, :len(vals)] = vals
-    t = np.array([(r[0] - t0) / 1e9 for r in rows])
-    return Series(t, v, max(r[2] for r in rows), HEADER_TIME if stamped else LOG_TIME)
-
-
-def _decode(m: RecordedMessage, cls: type, index: int) -> object:
-    """One recorded message as ``cls``; RecordingError when its CDR does not decode."""
-    from rclpy.serialization import deserialize_message
-    try:
-        return deserialize_message(m.data, cls)
-    except RuntimeError as e:           # rclpy's RMWError: not CDR of this type
-        why = ' '.join(str(e).split(',')[0].split())
-        raise RecordingError(f'message {index + 1} on {printable(m.topic, 120)} (log time '
-                             f'{m.log_time_ns} ns) is not a valid {m.type} ({why})') from None
-
-
-@contextlib.contextmanager
-def _quiet_stderr() -> Iterator[None]:
-    """File descriptor 2 sent to /dev/null while rosidl's C type support decodes (it prints
-    "sequence size exceeds remaining buffer" there before rclpy raises), so a bad message
-    gives the CLI's one error line only. Python's own sys.stderr is flushed first."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        null = os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(null, 2)
-        finally:
-            os.close(null)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
+def _series(samples: list[Sample], t0: int, stamped: bool) -> Series:
+    """The samples of one topic (in time order) as a Series, t from ``t0`` [ns]."""
+    n = max(len(s.values) for s in samples)
+    v = np.full((len(samples), n), np.nan)
+    for i, s in enumerate(samples):
+        v[i, :len(s.values)] = s.values
+    t = np.array([(s.time_ns - t0) / 1e9 for s in samples])
+    return Series(t, v, max(s.taxels for s in samples), HEADER_TIME if stamped else LOG_TIME)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -161,12 +112,12 @@ def run(args: argparse.Namespace) -> int:
     if not series:
         raise RecordingError(f"'{args.file}' holds no activation, voltage, strokes or "
                              'capacitance messages')
-    panels = [p for p in PANELS if p[0] in series]
+    panels = [p for p in PANELS if p[0] in series or MEASURED + p[0] in series]
     fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(8, 2.2 * len(panels) + 0.6),
                              squeeze=False)
     t_end = max(float(s.t[-1]) for s in series.values())
     for ax, (key, title, unit, scale) in zip(axes[:, 0], panels):
-        _panel(ax, series[key], t_end, title, unit, scale)
+        _panel(ax, series.get(key), series.get(MEASURED + key), t_end, title, unit, scale)
     if axes[0, 0].get_legend_handles_labels()[0]:
         axes[0, 0].legend(loc='upper right', fontsize='small', ncol=3)
     times = sorted({s.time for s in series.values()})
@@ -179,22 +130,31 @@ def run(args: argparse.Namespace) -> int:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
     base = {HEADER_TIME: 'header stamp', LOG_TIME: 'log time'}
-    shown = ', '.join(f'{p[0]} ({base[series[p[0]].time]})' for p in panels)
+    shown = ', '.join(f'{k} ({base[s.time]})' for k, s in series.items())
     print(f'dea-twin plot: {shown} -> {args.output}')
     return 0
 
 
-def _panel(ax, s: Series, t_end: float, title: str, unit: str, scale: float) -> None:
+def _panel(ax, exact: Series | None, measured: Series | None, t_end: float, title: str,
+           unit: str, scale: float) -> None:
     """One quantity as step lines, one per taxel (the first MAX_TAXELS_PLOTTED), held to
-    ``t_end`` [s]; the panel names its time base and, when cut, how many taxels there are."""
-    t, v = s.t, s.values
-    if t[-1] < t_end:      # a command holds until the next one: draw it to the end
-        t, v = np.append(t, t_end), np.vstack([v, v[-1:]])
-    with np.errstate(over='ignore', invalid='ignore'):      # 1e308 m in µm: inf, not drawn
-        scaled = v * scale
-    for j in range(v.shape[1]):
-        ax.step(t, scaled[:, j], where='post', label=f'taxel {j + 1}')
+    ``t_end`` [s]: the exact values solid, the measured ones (MODEL.md 12) dashed in the
+    same colour; the panel names the time base and, when cut, how many taxels there are."""
+    notes = []
+    for s, style in ((exact, '-'), (measured, '--')):
+        if s is None:
+            continue
+        t, v = s.t, s.values
+        if t[-1] < t_end:      # a command holds until the next one: draw it to the end
+            t, v = np.append(t, t_end), np.vstack([v, v[-1:]])
+        with np.errstate(over='ignore', invalid='ignore'):      # 1e308 m in µm: inf, not drawn
+            scaled = v * scale
+        labelled = s is exact or exact is None          # one legend entry per taxel
+        for j in range(v.shape[1]):
+            ax.step(t, scaled[:, j], where='post', color=f'C{j % 10}', linestyle=style,
+                    label=f'taxel {j + 1}' if labelled else None)
+        cut = (f'; taxels 1-{v.shape[1]} of {s.taxels}' if s.taxels > v.shape[1] else '')
+        notes.append(f'{"dashed: measured, " if s is measured else ""}by {s.time}{cut}')
     ax.set_ylabel(f'{title}\n[{unit}]' if unit else title)
-    cut = (f'; taxels 1-{v.shape[1]} of {s.taxels}' if s.taxels > v.shape[1] else '')
-    ax.set_title(f'by {s.time}{cut}', fontsize='small', loc='right')
+    ax.set_title('; '.join(notes), fontsize='small', loc='right')
     ax.grid(True, alpha=0.3)
