@@ -1,4 +1,5 @@
-"""Shared test helpers: one tolerance helper, seeded RNGs, and the equilibrium certificate."""
+"""Shared test helpers: one tolerance helper, seeded RNGs, the equilibrium certificate, and
+a recording written message by message."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from dea_twin.model.activation import effective_de_stiffness
 from dea_twin.model.energy import Energy
 from dea_twin.model.linalg import band_to_dense
 from dea_twin.model.trust_region import Scaling
+from dea_twin.recording.schema import message_definition
+from dea_twin.recording.writer import RecordingWriter
 
 RTOL = 1e-7
 ATOL = 0.0
@@ -68,3 +71,24 @@ def assert_verified_minimum(twin, state, force_tol: float = 1e-6, dense_limit: i
         lam = state.result.smallest_eigenvalue() / sc.stiffness
     assert lam > 0, f'smallest scaled eigenvalue {lam:.3g} <= 0: not a minimum'
     return lam
+
+
+class Recording:
+    """An MCAP recording under construction with the project's writer (keyword arguments
+    go to RecordingWriter): ``write(topic, type, payload, log_ns)`` in any order, the
+    channel added at a topic's first message (no offered QoS: no reader here uses it)."""
+
+    def __init__(self, path, **writer):
+        self.path = str(path)
+        self.w = RecordingWriter(self.path, **writer)
+        self.ids: dict[str, int] = {}
+
+    def write(self, topic: str, type_name: str, data: bytes, log_ns: int) -> None:
+        if topic not in self.ids:
+            self.ids[topic] = self.w.add_channel(topic, type_name, message_definition(type_name),
+                                                 [])
+        self.w.write(self.ids[topic], data, log_ns)
+
+    def close(self) -> str:
+        self.w.close()
+        return self.path

@@ -15,8 +15,7 @@ import pytest
 
 import dea_twin
 from dea_twin.calibration import DataError, fit, is_recording, read_recording
-from dea_twin.recording.schema import message_definition
-from dea_twin.recording.writer import RecordingWriter
+from helpers import Recording
 
 rosbags = pytest.importorskip('rosbags.typesys', reason='rosbags is not installed')
 TS = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
@@ -25,7 +24,6 @@ STATIC = os.path.join(ROOT, 'config', 'three_taxel.yaml')
 DYNAMIC = os.path.join(ROOT, 'config', 'three_taxel_dynamic.yaml')
 F64 = 'std_msgs/msg/Float64MultiArray'
 JS = 'sensor_msgs/msg/JointState'
-QOS = []            # offered QoS of the channels: none recorded (not read by a fit)
 
 
 def _f64(values) -> bytes:
@@ -44,26 +42,7 @@ def _joint(values, stamp_ns: int) -> bytes:
     return bytes(TS.serialize_cdr(msg, JS))
 
 
-class Bag:
-    """A recording under construction: ``write(topic, type, data, log_ns)`` in any order."""
-
-    def __init__(self, path):
-        self.path = str(path)
-        self.w = RecordingWriter(self.path)
-        self.ids = {}
-
-    def write(self, topic: str, type_name: str, data: bytes, log_ns: int) -> None:
-        if topic not in self.ids:
-            self.ids[topic] = self.w.add_channel(topic, type_name, message_definition(type_name),
-                                                 QOS)
-        self.w.write(self.ids[topic], data, log_ns)
-
-    def close(self) -> str:
-        self.w.close()
-        return self.path
-
-
-def _states(bag: Bag, state, stamp_ns: int, log_ns: int, ns='/dea_twin') -> None:
+def _states(bag: Recording, state, stamp_ns: int, log_ns: int, ns='/dea_twin') -> None:
     bag.write(f'{ns}/strokes_stamped', JS, _joint(state.stroke, stamp_ns), log_ns)
     bag.write(f'{ns}/capacitance_stamped', JS, _joint(state.capacitance, stamp_ns), log_ns)
 
@@ -73,7 +52,7 @@ def _lockstep_bag(tmp_path, truth, commands, *, epoch=0, drop=None, name='lock.m
     """A lockstep twin at ``truth``: each command message, then its step's state (and
     first the start's state at t = 0, as a node publishes it, with ``with_start``)."""
     twin = dea_twin.Twin(truth)
-    bag, dt = Bag(tmp_path / name), float(truth.time_step)
+    bag, dt = Recording(tmp_path / name), float(truth.time_step)
     log = 10**12
     if with_start:
         _states(bag, twin.state, epoch, log - 10**6)
@@ -129,7 +108,7 @@ def test_a_real_time_recording_times_commands_by_arrival(tmp_path, dynamic):
     first step: the rows' commands say so, and the fit still finds the device."""
     truth = dynamic.replace(de_damping=0.3)
     twin = dea_twin.Twin(truth)
-    bag, dt = Bag(tmp_path / 'rt.mcap'), 1e-3
+    bag, dt = Recording(tmp_path / 'rt.mcap'), 1e-3
     epoch, log, held, k = 1_700_000_000 * 10**9, 2 * 10**15, [0.0] * 3, 0
     switches = {7: STEP, 45: [0.0, 3000.0, 0.0]}
     acting = []
@@ -156,7 +135,7 @@ def test_a_static_recording_gives_steady_state_rows(tmp_path):
     base = dea_twin.load_scene(STATIC, bias_stiffness=2e4)
     truth = base.replace(de_stiffness=[15000.0, 21000.0, 18000.0])
     twin = dea_twin.Twin(truth)
-    bag = Bag(tmp_path / 'static.mcap')
+    bag = Recording(tmp_path / 'static.mcap')
     log = 10**15
     levels = [np.eye(3)[i] * v for v in np.linspace(500, 4000, 6) for i in range(3)]
     for c in levels:
@@ -192,7 +171,7 @@ def test_hostile_recordings_give_one_clear_error(tmp_path, lockstep, case, needl
     elif case == 'dropped_step':
         path = _lockstep_bag(tmp_path, dynamic, commands, drop=2)
     else:
-        bag = Bag(tmp_path / 'h.mcap')
+        bag = Recording(tmp_path / 'h.mcap')
         twin = dea_twin.Twin(dynamic)
         for k, c in enumerate(commands):
             log = 10**12 + k * 10**6

@@ -20,8 +20,7 @@ import pytest
 from dea_twin.recording import RecordingError
 from dea_twin.recording.samples import (COMMANDS, FORMS, MEASURED, OUTPUTS, QUANTITIES, Sample,
                                         iter_samples, preferred, read_samples)
-from dea_twin.recording.schema import message_definition
-from dea_twin.recording.writer import RecordingWriter
+from helpers import Recording
 
 serialization = pytest.importorskip('rclpy.serialization', reason='rclpy is not installed')
 from builtin_interfaces.msg import Time  # noqa: E402
@@ -47,25 +46,6 @@ def joint(values, stamp_ns: int, *, frame='dea_array') -> bytes:
                      name=[f'taxel_{i + 1}' for i in range(len(values))],
                      position=[float(v) for v in values])
     return serialization.serialize_message(msg)
-
-
-class Recording:
-    """A recording under construction: ``write(topic, type, payload, log_ns)``."""
-
-    def __init__(self, path, **kwargs):
-        self.path = str(path)
-        self.w = RecordingWriter(self.path, **kwargs)
-        self.ids: dict[str, int] = {}
-
-    def write(self, topic: str, type_name: str, data: bytes, log_ns: int) -> None:
-        if topic not in self.ids:
-            self.ids[topic] = self.w.add_channel(topic, type_name, message_definition(type_name),
-                                                 [])
-        self.w.write(self.ids[topic], data, log_ns)
-
-    def close(self) -> str:
-        self.w.close()
-        return self.path
 
 
 # (topic under NS, stamped): every topic of the table, one name per form
