@@ -272,3 +272,10 @@ def test_faults_are_recorded_in_the_bag(procs, probe, tmp_path):
     assert ('/dea_twin', 'faults', ParameterType.PARAMETER_STRING_ARRAY,
             ['open:2', 'stuck:1@0.5']) in changed, changed
     assert measured > 0
+    # the one decoder of the twin's topics (recording/samples.py, as plot reads it): the
+    # measured outputs apart from the exact ones, at their stamps; the open taxel 2 reads 0
+    from dea_twin.cli.plot import HEADER_TIME, read_series
+    series = read_series(str(out))
+    m, c = series['measured/capacitance'], series['capacitance']
+    assert m.time == c.time == HEADER_TIME and m.taxels == c.taxels == 3
+    assert np.any(m.values[:, 1] == 0.0) and np.all(c.values[:, 1] > 0), (m.values, c.values)
