@@ -216,9 +216,17 @@ def test_hostile_arguments_get_one_clear_error_each(tmp_path):
     path, _ = _full(tmp_path, messages=1)
     with pytest.raises(RecordingError, match=r"no recorded quantity \['stroke'\] \(one of "):
         read_samples(path, ['stroke'])
+    with pytest.raises(RecordingError, match=r"no recorded quantity \[None, '5'\]"):
+        read_samples(path, [None, 'voltage', '5'])
+    for bad in ('voltage', 5, None):
+        with pytest.raises(RecordingError, match=rf"^quantities {bad!r} must be a list of names$"):
+            list(iter_samples(path, bad))
+        with pytest.raises(RecordingError, match=rf"^quantities {bad!r} must be a list of names$"):
+            read_samples(path, bad)
     for bad in (-1, 2.0, True, 'x', math.nan):
-        with pytest.raises(RecordingError, match=r'max_values .* must be an integer >= 0 or None'):
-            read_samples(path, max_values=bad)
+        for key in ('max_values', 'limit'):
+            with pytest.raises(RecordingError, match=rf'^{key} .* must be an integer >= 0 or None$'):
+                read_samples(path, **{key: bad})
     with pytest.raises(RecordingError, match=r'^more than 9 messages of activation, voltage '
                                              r'\(at most 9 are read\)$'):
         read_samples(many, COMMANDS, limit=9)

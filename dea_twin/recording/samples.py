@@ -30,11 +30,12 @@ from __future__ import annotations
 
 import functools
 import os
-from typing import Iterable, Iterator, NamedTuple
+from collections.abc import Iterable
+from typing import Iterator, NamedTuple
 
 import numpy as np
 
-from ..model.text import one_line, printable
+from ..model.text import one_line, printable, shown
 from .errors import RecordingError
 from .reader import iter_messages
 
@@ -83,6 +84,24 @@ def typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
+def _names(quantities: Iterable[str]) -> tuple[str, ...]:
+    """The quantities asked for, each one of QUANTITIES; RecordingError otherwise."""
+    if isinstance(quantities, str) or not isinstance(quantities, Iterable):
+        raise RecordingError(f'quantities {shown(quantities, 80)} must be a list of names')
+    names = tuple(quantities)
+    unknown = [q for q in names if q not in QUANTITIES]
+    if unknown:
+        raise RecordingError(f'no recorded quantity {shown(unknown, 80)} (one of '
+                             f'{", ".join(QUANTITIES)})')
+    return names
+
+
+def _check_count(name: str, value: object) -> None:
+    """RecordingError unless ``value`` is None or an integer >= 0."""
+    if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 0):
+        raise RecordingError(f'{name} {printable(repr(value), 80)} must be an integer >= 0 or None')
+
+
 def _decode(ts, data: bytes, type_name: str) -> object:
     """A CDR payload (its 4-byte encapsulation header, then the message) as a ``rosbags``
     message. Bytes after the message are ignored, as ROS 2's own type support ignores
@@ -102,14 +121,8 @@ def iter_samples(path: str | os.PathLike, quantities: Iterable[str] = QUANTITIES
     file order; ``max_values``: keep at most that many values per message (``taxels``
     still counts them all). RecordingError naming the topic and the message (its index on
     the topic and its log time) when a payload is not valid CDR of its type."""
-    wanted = set(quantities)
-    unknown = sorted(wanted - set(QUANTITIES))
-    if unknown:
-        raise RecordingError(f'no recorded quantity {printable(str(unknown), 80)} (one of '
-                             f'{", ".join(QUANTITIES)})')
-    if max_values is not None and (not isinstance(max_values, int) or isinstance(max_values, bool)
-                                   or max_values < 0):
-        raise RecordingError(f'max_values {max_values!r} must be an integer >= 0 or None')
+    wanted = set(_names(quantities))
+    _check_count('max_values', max_values)
     ts = typestore()
     counts: dict[str, int] = {}
     for m in iter_messages(path):
@@ -139,7 +152,8 @@ def read_samples(path: str | os.PathLike, quantities: Iterable[str] = QUANTITIES
     """{(quantity, stamped): samples in file order} of a recording (:func:`iter_samples`);
     ``limit``: RecordingError when more than that many messages of ``quantities`` are
     recorded (before the rest is decoded)."""
-    wanted = tuple(quantities)
+    _check_count('limit', limit)
+    wanted = _names(quantities)
     out: dict[tuple[str, bool], list[Sample]] = {}
     count = 0
     for form, sample in iter_samples(path, wanted, max_values=max_values):
