@@ -285,3 +285,14 @@ def test_plot_draws_the_measured_outputs_dashed_beside_the_exact_ones(tmp_path, 
     assert 'strokes (header stamp), capacitance (header stamp), measured/strokes (header ' \
            'stamp), measured/capacitance (header stamp) ->' in out, out
     assert (tmp_path / 'p.png').read_bytes()[:4] == b'\x89PNG'
+
+
+def test_plot_draws_a_recording_of_the_measured_outputs_alone(tmp_path, capsys):
+    from dea_twin.cli import main
+    rec = Recording(tmp_path / 'measured.mcap')
+    for k in range(4):
+        rec.write('/dea_twin/measured/strokes', F64, f64([k * 1e-7, math.nan]), T0 + k * 10**6)
+    path = rec.close()
+    capsys.readouterr()
+    assert main(['plot', path, '-o', str(tmp_path / 'p.png')]) == 0
+    assert 'dea-twin plot: measured/strokes (log time) ->' in capsys.readouterr().out
