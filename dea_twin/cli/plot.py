@@ -39,7 +39,7 @@ from .common import replacing
 
 HEADER_TIME = 'header stamp (the twin\'s clock)'
 LOG_TIME = 'log time (received)'
-MEASURED = 'measured/'          # the measured form of a panel's quantity: MEASURED + key
+MEASURED_PREFIX = 'measured/'   # the measured form of a panel's quantity: MEASURED_PREFIX + key
 # Lines drawn per panel: matplotlib takes ~1 ms per line and legend entry, so a recording
 # of a 200 000-taxel twin took minutes (and the values of every taxel were kept); the
 # first MAX_TAXELS_PLOTTED taxels are drawn and the panel says how many there are.
@@ -112,12 +112,12 @@ def run(args: argparse.Namespace) -> int:
     if not series:
         raise RecordingError(f"'{args.file}' holds no activation, voltage, strokes or "
                              'capacitance messages')
-    panels = [p for p in PANELS if p[0] in series or MEASURED + p[0] in series]
+    panels = [p for p in PANELS if p[0] in series or MEASURED_PREFIX + p[0] in series]
     fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(8, 2.2 * len(panels) + 0.6),
                              squeeze=False)
     t_end = max(float(s.t[-1]) for s in series.values())
     for ax, (key, title, unit, scale) in zip(axes[:, 0], panels):
-        _panel(ax, series.get(key), series.get(MEASURED + key), t_end, title, unit, scale)
+        _panel(ax, series.get(key), series.get(MEASURED_PREFIX + key), t_end, title, unit, scale)
     if axes[0, 0].get_legend_handles_labels()[0]:
         axes[0, 0].legend(loc='upper right', fontsize='small', ncol=3)
     times = sorted({s.time for s in series.values()})
