@@ -225,7 +225,8 @@ def test_hostile_arguments_get_one_clear_error_each(tmp_path):
             read_samples(path, bad)
     for bad in (-1, 2.0, True, 'x', math.nan):
         for key in ('max_values', 'limit'):
-            with pytest.raises(RecordingError, match=rf'^{key} .* must be an integer >= 0 or None$'):
+            with pytest.raises(RecordingError, match=rf'^{key} .* must be an integer >= 0 or '
+                                                     r'None$'):
                 read_samples(path, **{key: bad})
     with pytest.raises(RecordingError, match=r'^more than 9 messages of activation, voltage '
                                              r'\(at most 9 are read\)$'):
