@@ -154,7 +154,8 @@ class Amplifier:
         self._s.stuck |= np.asarray(taxels, dtype=bool)
 
     def pieces(self, t1: float) -> list[Piece]:
-        """The output from :attr:`t` to t1 [s] as pieces (module docstring); no change."""
+        """The output from :attr:`t` to t1 [s] as pieces (module docstring); no change.
+        t1 may be inf: the last piece is then the output held for ever (t1 inf)."""
         return self._walk(float(t1), self._s.copy())[0]
 
     def advance(self, t1: float) -> list[Piece]:
@@ -184,6 +185,11 @@ class Amplifier:
                 t_next = min(t_next, s.t + float(np.min(np.abs(gap[moving]) / S)))
             t_next = max(t_next, math.nextafter(s.t, math.inf))
             out.append(Piece(s.t, t_next, s.output.copy(), rate))
+            if t_next == math.inf:
+                # t1 = inf and nothing ahead (no queue, no ramp: every rate is 0): the
+                # output holds forever; the state at inf keeps it
+                s.t = t_next
+                break
             step = rate * (t_next - s.t)
             reached = moving & (np.abs(step) >= np.abs(gap) * (1 - 1e-12))
             s.output = np.where(reached, s.setpoint, s.output + step)

@@ -48,6 +48,7 @@ class Hold:
     final: DynState | None = None   # where the integrator is (at or past state.t)
     segment: object = None    # its last step (integrator.Segment), when final is past
     memory: object = None     # integrator.StepperMemory of the chain
+    rig: object = None        # through the hardware: its walk (hardware_response.Walk)
 
 
 @dataclass

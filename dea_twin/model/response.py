@@ -37,7 +37,7 @@ from .faults import Event
 from .modes import modes
 from .scene import KEY_BY_NAME, shown
 from .integrator import (BRANCH_LOST, MAX_STEPS, OK, PULL_IN, IntegratorOptions,
-                         StepperMemory, integrate, segment_state)
+                         StepperMemory, charge_target, integrate, segment_state)
 from .state import State
 from .trust_region import SolveResult
 from .status import Status
@@ -275,8 +275,9 @@ def status_of(raw, level: str, dsys: DynamicSystem) -> tuple[bool, Status, str]:
                                        f'step meets the error target')
 
 
-def _held(twin, voltage, activation, rtol) -> Hold | None:
-    """advance()'s memory when this call repeats its last command on the same scene."""
+def held(twin, voltage, activation, rtol) -> Hold | None:
+    """advance()'s memory when this call repeats its last command on the same scene
+    (the plain chain's and the hardware's, dea_twin/model/rig.py)."""
     hold = twin.clock.hold
     if hold is None or hold.system is not twin.system or hold.scene is not twin.scene:
         return None
@@ -294,8 +295,9 @@ def _held(twin, voltage, activation, rtol) -> Hold | None:
 
 def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None = None):
     """One step of dt [s] with the command held (zero-order hold): (the new State (t = the
-    old t + dt), adopt, the Events of the step (a pull-in)). A twin with hardware terms
-    steps through :func:`dea_twin.model.simulate.simulate` instead (Twin.advance). For a node's timer: one call per time_step. After a pull-in or a
+    old t + dt), adopt, the Events of the step (a pull-in)). A twin whose hardware acts in
+    time steps through :func:`dea_twin.model.rig.advance` instead (the same chain through
+    the hardware's stretches). For a node's timer: one call per time_step. After a pull-in or a
     failed step ``adopt`` is False and the State is the current one with ok False
     (status and message say what happened). The twin is not changed, but for its clock.
 
@@ -309,7 +311,7 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
     interpolated in it at once). So a chain of calls takes the steps one ``simulate``
     over the same time would take."""
     t_rel = np.array([check_dt(dt)])
-    hold = _held(twin, voltage, activation, rtol)
+    hold = held(twin, voltage, activation, rtol)
     if hold is None:
         rtol = check_rtol(rtol, twin.scene)
         cmd = Command.of(twin.scene, activation, voltage)
@@ -317,13 +319,10 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
         memory = StepperMemory.new(twin.system.n, twin.scene.n)
         dsys, level, y0, raw, final, opts = run(twin, t_rel, u, cmd.is_voltage, rtol,
                                                 overshoot=True, memory=memory)
-        C0 = dsys.capacitance(y0.q)           # the charge target integrate() used
         hold = Hold(system=twin.system, scene=twin.scene, command=cmd, rtol=rtol,
                     dsys=dsys, level=level, code=level_code(level, dsys), options=opts,
-                    memory=memory,
-                    charge_tol=opts.rtol * C0 * max(
-                        float(np.max(np.abs(u), initial=0.0)),
-                        float(np.max(np.abs(y0.Q / C0), initial=0.0)), 1.0))
+                    memory=memory,    # the charge target integrate() used:
+                    charge_tol=charge_target(dsys, opts.rtol, y0.q, y0.Q, u))
         twin.clock.hold = hold
     else:
         dsys, level, u = hold.dsys, hold.level, hold.command.u
@@ -352,10 +351,7 @@ def advance(twin, dt: float, voltage=None, activation=None, rtol: float | None =
                     else dsys.potential(y0.q, a_new, y0.e) - dsys.potential(y0.q, a_old, y0.e))
             y0 = replace(y0, dissipated=0.0, work=jump)
         if hold.charge_tol is None:
-            C0 = dsys.capacitance(y0.q)
-            hold.charge_tol = hold.options.rtol * C0 * max(
-                float(np.max(np.abs(u), initial=0.0)),
-                float(np.max(np.abs(y0.Q / C0), initial=0.0)), 1.0)
+            hold.charge_tol = charge_target(dsys, hold.options.rtol, y0.q, y0.Q, u)
         raw, final = integrate(dsys, y0, np.array([tick]), u, hold.code, hold.options,
                                charge_tol=hold.charge_tol, overshoot=True, memory=hold.memory)
     tick_reached = len(raw.t) == 1 and (raw.code == OK or raw.segment is not None)

@@ -17,7 +17,7 @@ The hardware around the array (MODEL.md 12: amplifier, sensors, faults; docs/DYN
 is ``twin.hardware`` (the scene's keys; with every key off no path does any of it),
 ``twin.sensors`` (the one random stream) and ``twin.events`` (every fault as it appears,
 breakdown and pull-in); a State carries ``amplifier_output``, ``measured_capacitance``
-and ``measured_stroke``.
+and ``measured_stroke``. What the twin does through it is dea_twin/model/rig.py.
 
 The Twin is a facade over modules of their own: the command (command.py), the
 reference and its cold start (coldstart.py), the branch followed, its snap-throughs
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from . import branch
+from . import branch, rig
 from .coldstart import solve_reference
 from .clock import Clock
 from .command import Command, as_coordinates, as_values
@@ -44,10 +44,8 @@ from .geometry import BLOCK, Q_GY, Geometry
 from .linearize import linearize
 from .modes import Modes, modes
 from .faults import Event
-from .hardware import (HARDWARE_KEYS, HardwareSpec, Memory, caught_up, dress, drive_of,
-                       fault_events, initial_memory, new_sensors, static_drive)
-from .hardware_response import state_memory
-from .response import advance, check_dt, failed
+from .hardware import HARDWARE_KEYS
+from .response import advance
 from .sensors import Sensors
 from .scene import Scene, shown
 from .simulate import Trajectory, simulate
@@ -88,9 +86,8 @@ class Twin:
         self.reference = self._reference(None)
         self.state = self.reference
         if self.hardware.active:
-            self.state = dress(self.reference, self.hardware, self.sensors,
-                               initial_memory(self.hardware), np.zeros(scene.n))
-            self._events.extend(fault_events(self.hardware, set(), 0.0))
+            self.state, events = rig.first_state(self)
+            self._events.extend(events)
 
     def _set_scene(self, scene: Scene, max_step: float) -> None:
         """The physics, options, move yardsticks (:func:`branch.move_scale`) and clock
@@ -99,9 +96,7 @@ class Twin:
         self.options = SolveOptions.of(scene, max_step)
         self._move_scale = branch.move_scale(self.system)
         self.clock = Clock(self.system)
-        self.hardware = HardwareSpec.of(scene)
-        if self.hardware.active:
-            self.sensors = new_sensors(self.hardware, self.sensors)
+        self.hardware, self.sensors = rig.parts(scene, self.sensors)
 
     @property
     def events(self) -> tuple[Event, ...]:
@@ -146,33 +141,15 @@ class Twin:
         a failed solve names the fold where the branch ends (status FOLD).
         """
         a, v = activation if isinstance(activation, Command) else (activation, voltage)
-        if self.hardware.active:
-            return self._follow_hardware(a, v)
-        new, snap, adopt = branch.follow(self.solve, self.state, self.reference, a, v,
-                                         self._move_scale, self.scene.full_activation_voltage)
+        if self.hardware.active:    # through the hardware (dea_twin/model/rig.py)
+            new, snap, adopt = rig.follow(self, a, v, self._move_scale)
+        else:
+            new, snap, adopt = branch.follow(self.solve, self.state, self.reference, a, v,
+                                             self._move_scale,
+                                             self.scene.full_activation_voltage)
         if adopt:
             self._take(new, snap)
         return new
-
-    def _follow_hardware(self, a: np.ndarray, v: np.ndarray | None) -> State:
-        """:meth:`follow` through the hardware (dea_twin/model/hardware.py): the settled
-        amplifier output on the command, 0 V on an open or shorted taxel, a stuck
-        channel's own output; the State carries its amplifier and measured outputs."""
-        a_eff, v_eff, memory, drive = self._static_drive(a, v)
-        new, snap, adopt = branch.follow(self.solve, self.state, self.reference, a_eff, v_eff,
-                                         self._move_scale, self.scene.full_activation_voltage)
-        if adopt:
-            new = self._take(dress(new, self.hardware, self.sensors, memory, drive), snap)
-        return new
-
-    def _static_drive(self, a: np.ndarray, v: np.ndarray | None, state: State | None = None):
-        """(activations (N,), voltages (N,) or None, Memory, drive (N,) [V]) a static solve
-        of the command (a, v) sees at the time of ``state`` (default the twin's)."""
-        state = state or self.state
-        Vf = self.scene.full_activation_voltage
-        u = np.asarray(v, dtype=float) if v is not None else Vf * np.sqrt(a)
-        drive, memory = static_drive(self.hardware, state_memory(self), u, state.t)
-        return (drive / Vf) ** 2, (drive if v is not None else None), memory, drive
 
     def _adopt(self, new: State, cause: Callable[[], str], path) -> State:
         """Make the verified ``new`` (reached along ``path``) the current state, recording a
@@ -226,10 +203,7 @@ class Twin:
         simulated time (a clock never runs back). Returns the new state."""
         self.state = replace(self.reference, t=self.state.t)
         if self.hardware.active:
-            _, memory = static_drive(self.hardware, state_memory(self), np.zeros(self.scene.n),
-                                     self.state.t)
-            self.state = dress(self.state, self.hardware, self.sensors, memory,
-                               np.zeros(self.scene.n))
+            self.state = rig.at_rest(self, self.state)
         return self.state
 
     # -- configuration (the reference: dea_twin/model/coldstart.py) -------------------
@@ -254,8 +228,7 @@ class Twin:
             return self._rewire(scene)
         old = (self.system, self.options, self.reference, self.state, self._move_scale,
                self.clock, self.hardware, self.sensors)
-        old_faults = self.hardware.in_force(self.state.t) if self.hardware.active else set()
-        old_command = getattr(self.state.hardware, 'command', None)
+        old_faults = rig.faults_in_force(self)
         old_scene, old_state = self.scene, self.state
         same = scene.n == old_scene.n
         try:
@@ -265,19 +238,14 @@ class Twin:
                     self.reference = self._reference(old[2].q)
                 except EquilibriumError:
                     self.reference = self._reference(None)
-                if old_command is not None:      # the command, not the drive solved for
-                    a, v = (self.command(voltage=old_command) if old_state.voltage is not None
-                            else self.command(activation=(old_command / old_scene
-                                                          .full_activation_voltage) ** 2))
-                else:
-                    a, v = (self.command(voltage=old_state.voltage)
-                            if old_state.voltage is not None
-                            else self.command(activation=old_state.activation))
+                voltage, activation = rig.given(old_state, old_scene)   # not the drive
+                a, v = (self.command(voltage=voltage) if voltage is not None
+                        else self.command(activation=activation))
             else:
                 self.reference = self._reference(None)
                 a, v = np.zeros(scene.n), None
             if self.hardware.active:
-                a, v, memory, drive = self._static_drive(a, v, old_state if same else None)
+                a, v, memory, drive = rig.static_drive(self, a, v, old_state if same else None)
             new = self.reference
             if np.any(a):
                 # Followed from the current state, so the path matters (hysteresis).
@@ -304,9 +272,8 @@ class Twin:
             # The re-solved equilibrium, at rest, at the current simulated time.
             self.state = replace(self.state, t=old_state.t)
         if self.hardware.active:
-            self.state = dress(replace(self.state, charge=None), self.hardware, self.sensors,
-                               memory, drive)
-            self._events.extend(fault_events(self.hardware, old_faults, self.state.t))
+            self.state, events = rig.settled(self, self.state, memory, drive, old_faults)
+            self._events.extend(events)
         return self.state
 
     def _rewire(self, scene: Scene) -> State:
@@ -317,7 +284,7 @@ class Twin:
         later time at their time (a fault injected live, as on a running rig)."""
         old = (self.system, self.options, self._move_scale, self.clock, self.hardware,
                self.sensors)
-        old_faults = self.hardware.in_force(self.state.t) if self.hardware.active else set()
+        old_faults = rig.faults_in_force(self)
         try:
             self._set_scene(scene, self.max_step)
         except Exception:
@@ -330,13 +297,8 @@ class Twin:
         if not self.hardware.active:
             self.state = replace(self.state, amplifier=None, measured=None, hardware=None)
             return self.state
-        memory = state_memory(self)
-        memory = Memory(caught_up(self.hardware, memory, self.state.t), memory.broken,
-                        memory.command)
-        unpowered = self.hardware.masks(self.state.t, memory.broken).unpowered
-        self.state = dress(self.state, self.hardware, self.sensors, memory,
-                           drive_of(memory.amplifier.output, unpowered))
-        self._events.extend(fault_events(self.hardware, old_faults, self.state.t))
+        self.state, events = rig.rewired(self, old_faults)
+        self._events.extend(events)
         return self.state
 
     # -- the time response (MODEL.md 10; dea_twin/model/response.py) -------------------
@@ -355,23 +317,18 @@ class Twin:
                 ) -> State:
         """Advance by dt [s] with the command held (zero-order hold); returns the new State.
         What a chain of calls carries (the held command, where the integrator is) is
-        the twin's ``clock``."""
-        if self.hardware.in_time:      # through the hardware: one output of simulate()
-            traj, state = simulate(self, np.array([check_dt(dt)]), voltage=voltage,
-                                   activation=activation, rtol=rtol)
-            self._events.extend(traj.events)
-            if traj.ok and state is not None:
-                self.state = state
-                return state
-            return failed(self, traj.status, traj.message)
-        state, adopt, events = advance(self, dt, voltage=voltage, activation=activation,
-                                       rtol=rtol)
-        if adopt and self.hardware.active:     # the sensors alone: the State measured
-            u = self.clock.hold.command.u
-            memory = Memory(state_memory(self).amplifier.settled(u, state.t),
-                            np.zeros(self.scene.n, dtype=bool), u.copy())
-            state = dress(state, self.hardware, self.sensors, memory, u)
-            self.clock.hold.state = state    # the hold still recognises its own State
+        the twin's ``clock``; through the hardware (its amplifier, a fault or a breakdown
+        field on) the chain goes on the same way, stretch by stretch of the drive
+        (:func:`dea_twin.model.rig.advance`)."""
+        if self.hardware.in_time:
+            state, adopt, events = rig.advance(self, dt, voltage=voltage,
+                                               activation=activation, rtol=rtol)
+        else:
+            state, adopt, events = advance(self, dt, voltage=voltage, activation=activation,
+                                           rtol=rtol)
+            if adopt and self.hardware.active:     # the sensors alone: the State measured
+                state = rig.measured(self, state)
+                self.clock.hold.state = state    # the hold still recognises its own State
         if adopt:
             self.state = state
         if events:

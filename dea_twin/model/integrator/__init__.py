@@ -35,18 +35,18 @@ loop (docs/STRUCTURE.md, "The stepper"):
     the loop;
 :mod:`.driver`
     :func:`integrate`, :class:`IntegratorOptions`, :class:`RawTrajectory`,
-    :class:`StepperMemory`.
+    :class:`StepperMemory`, :func:`charge_target`.
 """
 
 from ..dynamics import INERTIAL, QUASI_STATIC, DynState
 from .controller import STEP_HOLD
 from .dense import Segment, segment_state
 from .driver import (NEWTON_FLOOR, NEWTON_SHARE, Inputs, IntegratorOptions, RawTrajectory,
-                     StepperMemory, integrate)
+                     StepperMemory, charge_target, integrate)
 from .records import BREAKDOWN, BRANCH_LOST, MAX_STEPS, OK, PULL_IN, STEP_FAILED
 from .tableaus import SCHEMES, TABLEAUS, Tableau
 
 __all__ = ['BREAKDOWN', 'BRANCH_LOST', 'Inputs', 'DynState', 'INERTIAL', 'IntegratorOptions', 'MAX_STEPS',
            'NEWTON_FLOOR', 'NEWTON_SHARE', 'OK', 'PULL_IN', 'QUASI_STATIC', 'RawTrajectory',
            'SCHEMES', 'STEP_FAILED', 'STEP_HOLD', 'Segment', 'StepperMemory', 'TABLEAUS',
-           'Tableau', 'integrate', 'segment_state']
+           'Tableau', 'charge_target', 'integrate', 'segment_state']

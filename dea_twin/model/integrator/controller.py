@@ -56,14 +56,17 @@ def min_step(t):
 @jit_inline
 def step_length(h, t, t_end, t_next, level, task):
     """The length of the next attempt from t [s]: the proposal h, at most task.h_max, not
-    past t_end (unless task.overshoot) nor, quasi-static (level 1), past the next output
-    t_next. A sliver left before the end (or, quasi-static, an output) is taken with this
-    step: a step of a rounding error's length would be ill-conditioned (M / c^2)."""
-    hh = min(h, task.h_max) if task.overshoot else min(h, task.h_max, t_end - t)
+    past t_end (task.overshoot: not past task.t_stop instead, inf when the caller sets no
+    bound) nor, quasi-static (level 1), past the next output t_next. A sliver left before
+    the end (or, quasi-static, an output) is taken with this step: a step of a rounding
+    error's length would be ill-conditioned (M / c^2). With t_stop = inf an overshooting
+    step is min(h, h_max), as before the bound existed (inf - t is inf)."""
+    stop = task.t_stop if task.overshoot else t_end
+    hh = min(h, task.h_max, stop - t)
     if level == 1:
         hh = min(hh, t_next - t)
-    if not task.overshoot and t + hh > t_end - 1e-3 * hh:
-        hh = t_end - t
+    if t + hh > stop - 1e-3 * hh:
+        hh = stop - t
     if level == 1 and t + hh > t_next - 1e-3 * hh:
         hh = t_next - t
     return hh

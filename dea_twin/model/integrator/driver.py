@@ -117,6 +117,8 @@ class RawTrajectory:
     wall_time: float
     factorisations: int = 0
     segment: 'Segment | None' = None     # the last step (integrate(..., overshoot=True))
+    next_step: float = 0.0   # [s] the step proposed when the call ended (as final.h)
+    crossed: 'np.ndarray | None' = None  # (N,) the pull-in crossing times when it ended
 
 
 @dataclass
@@ -142,12 +144,23 @@ class StepperMemory:
         self.flags[M_RATES] = 1.0
 
 
+def charge_target(dsys: DynamicSystem, rtol: float, q: np.ndarray, Q: np.ndarray,
+                  u: np.ndarray) -> np.ndarray:
+    """The charge error target (N,) [C] of a call from the state (q (n,), Q (N,) [C]) with
+    the input u (N,) [V]: rtol C(q) max(|u|, |Q / C|, 1 V) (what :func:`integrate` uses
+    unless it is given one; a chain of calls computes it once)."""
+    C0 = dsys.capacitance(q)
+    return rtol * C0 * max(float(np.max(np.abs(u), initial=0.0)),
+                           float(np.max(np.abs(Q / C0), initial=0.0)), 1.0)
+
+
 def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarray,
               level: int, options: IntegratorOptions,
               charge_tol: np.ndarray | None = None,
               overshoot: bool = False,
               memory: 'StepperMemory | None' = None,
-              inputs: 'Inputs | None' = None) -> tuple[RawTrajectory, DynState]:
+              inputs: 'Inputs | None' = None,
+              t_stop: float = math.inf) -> tuple[RawTrajectory, DynState]:
     """Integrate from y0 to the output times t_out (T,) [s, absolute, increasing, > y0.t]
     with the electrode voltages u (N,) [V] held; returns the outputs and the final state
     (at t_out[-1], or at the last good step before a pull-in / failure). charge_tol (N,)
@@ -160,7 +173,9 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
     previous call's segment it continues that call's steps exactly). inputs: the
     hardware's terms of the call (:class:`Inputs`: the input's ramp, the current limit,
     the breakdown event; None: off); with a breakdown (code BREAKDOWN, an event) the
-    outputs stop at it and the final state is the last output's."""
+    outputs stop at it and the final state is the last output's. t_stop [s] (overshoot):
+    no step ends past it (a step reaching it is cut there, as one reaching t_out[-1]
+    without overshoot; the hardware's stretches, dea_twin/model/hardware_response.py)."""
     t_out = np.ascontiguousarray(t_out, dtype=float)
     if t_out[0] <= y0.t:          # an output at the start: the initial state itself
         rest, final = (integrate(dsys, y0, t_out[1:], u, level, options, inputs=inputs)
@@ -195,12 +210,7 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
     s = dsys.scene
     o = options
     tol_s = o.rtol * o.stroke_scale
-    if charge_tol is None:
-        C0 = dsys.capacitance(y.q)
-        tol_Q = o.rtol * C0 * max(float(np.max(np.abs(u), initial=0.0)),
-                                  float(np.max(np.abs(y.Q / C0), initial=0.0)), 1.0)
-    else:
-        tol_Q = charge_tol
+    tol_Q = charge_target(dsys, o.rtol, y.q, y.Q, u) if charge_tol is None else charge_tol
     # (floored above rounding: q / L_ref is O(1), so a correction below ~1e-13 is noise)
     newton_tol = o.newton_tol or max(NEWTON_SHARE * tol_s / dsys.scaling.length, NEWTON_FLOOR)
     h0 = o.first_step or y0.h or 1e-5
@@ -214,7 +224,8 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
                 gde=np.ascontiguousarray(s.de_relaxation_strength, dtype=float),
                 taude=np.ascontiguousarray(s.de_relaxation_time, dtype=float),
                 werr=dsys.error_weights, du=hw.du, t_u=float(hw.t_u), ramp=hw.ramp,
-                imax=float(hw.current_limit), eb=hw.breakdown, breakdown=hw.checks_breakdown)
+                imax=float(hw.current_limit), eb=hw.breakdown, breakdown=hw.checks_breakdown,
+                t_stop=float(t_stop))
     out = Outputs(t=t_out, q=np.empty((T, n)), v=np.empty((T, n)), e=np.empty((T, N, 4)),
                   Q=np.empty((T, N)), E=np.empty((T, 2)), stats=np.zeros(N_STATS),
                   seg=np.zeros((2, 3 * n + 15 * N)) if overshoot else np.zeros((2, 1)))
@@ -239,7 +250,8 @@ def integrate(dsys: DynamicSystem, y0: DynState, t_out: np.ndarray, u: np.ndarra
                                      else -1),
                         steps=int(stats[S_STEPS]), rejected=int(stats[S_REJECTED]),
                         newton_iterations=int(stats[S_NEWTON]), wall_time=wall,
-                        factorisations=int(stats[S_FACTORISATIONS]))
+                        factorisations=int(stats[S_FACTORISATIONS]), next_step=h_next,
+                        crossed=y.crossed)
     if overshoot and K == T:
         raw.segment = Segment(out.seg, float(stats[S_T_START]), float(stats[S_T_END]), n, N)
     if code == OK:

@@ -87,6 +87,8 @@ class Task(NamedTuple):
     imax: float = math.inf  # [A] the electrode current limit (inf: none)
     eb: np.ndarray = _NONE  # (N,) [C/m^2] eps_i E_b: the breakdown event's threshold (inf: off)
     breakdown: bool = False  # the breakdown event is checked
+    t_stop: float = math.inf  # [s] overshoot: no step ends past it (the end of the
+    #                           hardware's stretch; inf: none)
 
 
 class Outputs(NamedTuple):
