@@ -6,7 +6,8 @@
 A fixed set of computations on scenes that differ from the defaults (soft bias, gravity
 off, prestretch, a folded array, bistable springs, the fidelity levels, every integrator
 scheme, both dynamics levels, chained advance() calls with a held and a changed command,
-modes, linearize, trace through a snap-through, a small study in-process) writes every
+modes, linearize, trace through a snap-through, a small study in-process, simulate and
+chained advance() through the hardware of MODEL.md 12) writes every
 float array it produces to one ``.npz``. ``--compare`` runs the same set and exits 1 unless
 every array is bitwise equal to the stored one (NaN equal to NaN), printing the largest
 difference of each array that is not. Used for issue 20 (docs/STRUCTURE.md).
@@ -136,8 +137,36 @@ def _study() -> Iterator[tuple[str, np.ndarray]]:
         yield from _state(f'study.{k}', twin.update(activation=[1.0, 0.5, 0.0]))
 
 
+def _hardware() -> Iterator[tuple[str, np.ndarray]]:
+    """The response through the hardware (MODEL.md 12): simulate and a chain of advance
+    through a delayed, slewing, quantised, current-limited amplifier with faults, a
+    breakdown field and noisy sensors (both walk hardware_response.Walk)."""
+    from dea_twin import Twin, load_scene
+    keys = dict(amplifier_delay=7e-4, amplifier_slew_rate=1.6e6, amplifier_bits=9,
+                amplifier_current_limit=3e-4, capacitance_noise=2e-13,
+                capacitance_drift=3e-13, capacitance_drift_time=3e-3, stroke_noise=1e-8,
+                noise_seed=4, faults=['short:1@0.0027', 'stuck:3@0.0019'])
+    u = [800.0, 3200.0, 2100.0]
+    for name, over in (('amp', {}), ('ideal', dict(electrode_resistance=0.0,
+                                                   amplifier_current_limit=0.0,
+                                                   breakdown_field=1.0e8))):
+        twin = Twin(load_scene(DYNAMIC, **{**keys, **over}))
+        traj = twin.simulate(np.linspace(0.0, 0.006, 25)[1:], voltage=u)
+        yield from _floats(f'hw.sim.{name}', traj)
+        yield f'hw.sim.{name}.events', np.array([[e.time, e.taxel] for e in traj.events],
+                                                float).reshape(-1, 2)
+        chain = Twin(load_scene(DYNAMIC, **{**keys, **over}))
+        for k in range(8):
+            st = chain.advance(0.001, voltage=u if k < 6 else [0.0, 1000.0, 0.0])
+            yield from _state(f'hw.adv.{name}.{k}', st)
+            yield f'hw.adv.{name}.{k}.measured', np.array([st.measured_capacitance,
+                                                            st.measured_stroke])
+            yield f'hw.adv.{name}.{k}.amplifier', np.asarray(st.amplifier_output)
+
+
 SECTIONS: dict[str, Callable[[], Iterator[tuple[str, np.ndarray]]]] = {
-    'statics': _statics, 'trace': _trace, 'dynamics': _dynamics, 'study': _study}
+    'statics': _statics, 'trace': _trace, 'dynamics': _dynamics, 'study': _study,
+    'hardware': _hardware}
 
 
 def fingerprint() -> dict[str, np.ndarray]:
