@@ -45,6 +45,26 @@ def test_a_delayed_step_through_the_slew_limit_is_a_shifted_ramp():
     assert np.array_equal(amp.output, [3000.0, -1000.0])
 
 
+def test_pieces_to_infinity_end_with_the_output_held_for_ever():
+    """advance's walk asks for the output up to the next change with no end in sight
+    (t1 = inf): the ramp and arrival pieces as before, then one held piece to inf, with
+    no NaN from 0 * inf and the amplifier itself unchanged."""
+    spec = AmplifierSpec(delay=0.002, slew_rate=2.0e6, max_voltage=5000.0)
+    amp = Amplifier(spec, 2)
+    amp.command(np.array([3000.0, -1000.0]))
+    before = amp.output.copy()
+    with np.errstate(all='raise'):
+        pieces = amp.pieces(math.inf)
+    assert [p.t0 for p in pieces] == pytest.approx([0.0, 0.002, 0.0025, 0.0035])
+    last = pieces[-1]
+    assert last.t1 == math.inf and np.array_equal(last.rate, [0.0, 0.0])
+    assert np.array_equal(last.u0, [3000.0, -1000.0])
+    assert amp.t == 0.0 and np.array_equal(amp.output, before)
+    settled = Amplifier(spec, 2, output=np.array([5.0, 7.0]))
+    (held,) = settled.pieces(math.inf)
+    assert held.t0 == 0.0 and held.t1 == math.inf and np.array_equal(held.u0, [5.0, 7.0])
+
+
 def test_the_set_point_is_quantised_and_every_output_at_rest_is_a_multiple():
     spec = AmplifierSpec(bits=4, max_voltage=5000.0)                 # 312.5 V steps
     amp = Amplifier(spec, 3)

@@ -18,6 +18,7 @@ import pytest
 
 from dea_twin import load_scene
 from dea_twin.model import response
+from dea_twin.model.errors import CommandError
 from dea_twin.model.faults import Event
 from dea_twin.model.integrator import controller
 from dea_twin.model.integrator.records import Task
@@ -195,6 +196,29 @@ def test_a_new_command_or_another_state_starts_a_new_walk():
     twin.reset()                                            # another state: a new walk
     assert twin.advance(1e-3, voltage=[0.0, 1000.0, 0.0]).ok
     assert twin.clock.hold.rig is not kept
+
+
+@pytest.mark.parametrize('bad', [
+    dict(dt=-1e-3, voltage=U), dict(dt=float('nan'), voltage=U), dict(dt=[1e-3], voltage=U),
+    dict(dt=1e-3, voltage=[0.0, float('nan'), 0.0]), dict(dt=1e-3, voltage=[0.0, -5.0, 0.0]),
+    dict(dt=1e-3, voltage=[1.0, 2.0]), dict(dt=1e-3, voltage=U, rtol=2.0),
+    dict(dt=1e-3, voltage=U, activation=[0.0, 0.1, 0.0])])
+def test_hostile_input_to_the_hardware_chain_changes_nothing(bad):
+    """One clear error each, before any work: the twin, its chain and its sensors' stream
+    are as they were, and the next good call goes on with the same walk."""
+    sc = DYN.replace(amplifier_slew_rate=1.5e6, faults=['open:1@0.01'], **NOISE)
+    twin, ref = Twin(sc), Twin(sc)
+    twin.advance(1e-3, voltage=U)
+    ref.advance(1e-3, voltage=U)
+    before, hold = twin.state, twin.clock.hold
+    with pytest.raises(CommandError) as e:
+        twin.advance(**bad)
+    assert '\n' not in str(e.value)
+    assert twin.state is before and twin.clock.hold is hold and hold.state is before
+    st, want = twin.advance(1e-3, voltage=U), ref.advance(1e-3, voltage=U)
+    assert st.ok and twin.clock.hold.rig is hold.rig
+    assert np.array_equal(st.q, want.q)
+    assert np.array_equal(st.measured_capacitance, want.measured_capacitance)
 
 
 def test_a_pull_in_through_the_amplifier_ends_the_chain_as_the_plain_one_does():
