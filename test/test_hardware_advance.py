@@ -149,7 +149,7 @@ def _field(twin: Twin, q: np.ndarray, v: np.ndarray, i: int) -> float:
 
 
 # -- breakdown ----------------------------------------------------------------------------
-@pytest.mark.parametrize('dt', [1e-3, 1e-4], ids=['1 ms', '0.1 ms'])
+@pytest.mark.parametrize('dt', [1e-3, 1e-4, 1e-5], ids=['1 ms', '0.1 ms', '10 us'])
 def test_a_breakdown_during_the_chain_is_one_simulate(dt):
     """The field of taxel 2 reaches E_b (0.93 of its settled value) on the slew ramp: the
     breakdown is found inside the integrator's step, the stretch integrated again from the
@@ -159,7 +159,7 @@ def test_a_breakdown_during_the_chain_is_one_simulate(dt):
     probe = Twin(sc)
     settled = probe.update(voltage=U)
     Eb = 0.93 * _field(probe, settled.q, settled.voltage[1], 1)
-    K = 6 if dt == 1e-3 else 45
+    K = {1e-3: 6, 1e-4: 45, 1e-5: 300}[dt]
     states, traj, a, b = _chain(sc.replace(breakdown_field=Eb), dt, K)
     (ev,) = [e for e in b.events if e.kind == 'breakdown']
     assert a.events == b.events and ev.taxel == 2 and ev.time < states[-1].t
@@ -221,18 +221,27 @@ def test_hostile_input_to_the_hardware_chain_changes_nothing(bad):
     assert np.array_equal(st.measured_capacitance, want.measured_capacitance)
 
 
-def test_a_pull_in_through_the_amplifier_ends_the_chain_as_the_plain_one_does():
+@pytest.mark.parametrize('dt', [1e-3, 2e-5], ids=['1 ms', '20 us'])
+def test_a_pull_in_through_the_amplifier_ends_the_chain_as_the_plain_one_does(dt):
+    """A pull-in ends the chain with the State before it flagged (PULL_IN, an Event); with
+    calls shorter than the integrator's step it is first found past a call's end: that
+    State is good, the walk is dropped and the next call, from it, meets the pull-in (the
+    plain chain's rule). Either way the pull-in's time is simulate's to the error control."""
     sc = DYN.replace(activation_drop=0.9, de_relaxation_strength=0.0,
                      amplifier_slew_rate=4e6)                 # s a = 1 at 4216 V
+    u = [0.0, 4990.0, 0.0]
     twin = Twin(sc)
-    for _ in range(40):
+    for _ in range(int(0.04 / dt)):
         before = twin.state
-        st = twin.advance(1e-3, voltage=[0.0, 4990.0, 0.0])
+        st = twin.advance(dt, voltage=u)
         if not st.ok:
             break
     assert not st.ok and st.status.name == 'PULL_IN' and twin.state is before
-    assert twin.events[-1].kind == 'pull_in' and twin.events[-1].taxel == 2
+    ev = twin.events[-1]
+    assert ev.kind == 'pull_in' and ev.taxel == 2 and ev.time > before.t
     assert twin.clock.hold.rig is None
+    tr = Twin(sc).simulate(np.linspace(0, 0.04, 41)[1:], voltage=u)
+    assert tr.status.name == 'PULL_IN' and abs(tr.event_time - ev.time) < 1e-4
 
 
 # -- every hardware key off: the plain chain, unchanged ---------------------------------------
