@@ -10,7 +10,6 @@ DE field v A / (z0 A0) computed here from the state's points for the breakdown r
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
 
 from dea_twin import load_scene
 from dea_twin.model import kernels
@@ -23,7 +22,8 @@ from dea_twin.model.sensing import capacitance
 from dea_twin.model.status import Status
 from dea_twin.model.twin import Twin
 
-EPS0 = 8.8541878128e-12
+from helpers import central_differences as _fd, dense_maxwell_minimum
+
 # A film thinner than nominal (the coupling 2.5x stronger), a frame and unequal taxels.
 BASE = dict(electromechanics='maxwell', de_thickness=2.0e-5, frame_stiffness=[40.0, 90.0],
             spacer_radius=[0.0025, 0.0022, 0.0028], max_voltage=8000.0)
@@ -35,16 +35,6 @@ SOFT = dict(electromechanics='maxwell', bias_stiffness=300.0, de_stiffness=2000.
 
 def _scene(**over):
     return load_scene(None, **{**BASE, **over})
-
-
-def _fd(f, q, h):
-    """Central differences of f (n,) -> (m,) or scalar, step h (n,)."""
-    cols = []
-    for j in range(q.size):
-        e = np.zeros_like(q)
-        e[j] = h[j]
-        cols.append((np.asarray(f(q + e)) - np.asarray(f(q - e))) / (2 * h[j]))
-    return np.array(cols)
 
 
 def _steps(twin):
@@ -61,7 +51,7 @@ def test_enthalpy_gradient_and_hessian_against_differences(law):
     h = _steps(twin)
     for v in (VOLTS, np.array([6100.0, 800.0, 3900.0])):
         e = twin.system.energy(np.zeros(3), voltage=v)
-        assert e.voltage is not None and not kernels.supports(e)
+        assert e.voltage is not None and kernels.supports(e)    # the compiled kernel's
         V, g, band = e.evaluate(q)
         H = band_to_dense(band)
         g_fd = _fd(e.value, q, h)
@@ -113,104 +103,13 @@ def test_maxwell_at_zero_voltage_is_the_old_model_exactly():
     np.testing.assert_allclose(back.q, old.reference.q, rtol=0, atol=1e-11)
 
 
-# -- an independent Pi, from MODEL.md sections 1-3 and 5 ---------------------------------
-
-def _pi_model(scene, v):
-    """Pi(x) with x = per taxel [B_x, B_y, G_x, G_y, theta, E_x, E_y] then F_i (i < N),
-    written from MODEL.md 1-3 and 5 (state (b) and the anchors of section 2)."""
-    N = scene.n
-    r, lde, ls = scene.spacer_radius, scene.de_length, scene.silicone_length
-    kde, ks, kb = scene.de_stiffness, scene.silicone_stiffness, scene.bias_stiffness
-    kf = np.asarray(scene.frame_stiffness, float)
-    g = scene.gravity
-    L = float(np.sum(2 * ls + 2 * lde + 2 * r))
-    d = scene.prestretch
-    # state (b): 4N segments in series, one tension
-    seg_k = np.column_stack([ks, kde, kde, ks]).ravel()
-    T = d / np.sum(1.0 / seg_k)
-    lb = np.column_stack([ls, lde, lde, ls]) + T / np.column_stack([ks, kde, kde, ks])
-    x_a = 0.0
-    Hx, HF = [], []
-    for i in range(N):
-        Hx.append(x_a + lb[i, 0] + lb[i, 1] + r[i])
-        x_a += lb[i, 0] + lb[i, 1] + 2 * r[i] + lb[i, 2] + lb[i, 3]
-        HF.append(x_a)
-    H = np.column_stack([Hx, np.full(N, -scene.bias_anchor_depth)])
-    HF = np.column_stack([HF, np.zeros(N)])
-    eps = EPS0 * scene.relative_permittivity
-    A0 = np.pi * ((r + lde) ** 2 - r ** 2)
-
-    def norm(u):
-        return np.sqrt(u[0] ** 2 + u[1] ** 2)
-
-    def unpack(x):
-        blocks = x[:7 * N].reshape(N, 7)
-        F = list(x[7 * N:].reshape(N - 1, 2)) + [np.array([L + d, 0.0])]
-        return blocks, F
-
-    def pi(x):
-        blocks, F = unpack(x)
-        total = 0.0
-        A_pt = np.array([0.0, 0.0])
-        for i in range(N):
-            B, G, th, E = blocks[i, 0:2], blocks[i, 2:4], blocks[i, 4], blocks[i, 5:7]
-            c = np.array([np.cos(th), np.sin(th)])
-            C, D = G - r[i] * c, G + r[i] * c
-            l1, l2 = norm(C - B), norm(E - D)
-            s1, s2 = norm(B - A_pt), norm(F[i] - E)
-            total += scene.spacer_mass[i] * g * G[1]
-            total += 0.5 * kde[i] * ((l1 - lde[i]) ** 2 + (l2 - lde[i]) ** 2)
-            total += scene.de_mass[i] * g * ((C[1] + B[1]) / 2 + (D[1] + E[1]) / 2)
-            total += 0.5 * ks[i] * ((s1 - ls[i]) ** 2 + (s2 - ls[i]) ** 2)
-            total += scene.silicone_mass[i] * g * ((B[1] + A_pt[1]) / 2 + (E[1] + F[i][1]) / 2)
-            total += 0.5 * kb[i] * (norm(G - H[i]) - scene.bias_free_length[i]) ** 2
-            if i < N - 1:
-                total += 0.5 * kf[i] * np.sum((F[i] - HF[i]) ** 2)
-            lw = 0.5 * (l1 + l2)
-            A = np.pi * ((r[i] + lw) ** 2 - r[i] ** 2)
-            total -= 0.5 * eps * A ** 2 / (scene.de_thickness[i] * A0[i]) * v[i] ** 2
-            A_pt = F[i]
-        return total
-
-    def pack(points):
-        x = np.column_stack([points.B, points.G, points.theta, points.E]).ravel()
-        return np.concatenate([x, points.F[:-1].ravel()])
-
-    return pi, pack
-
-
 def test_maxwell_equilibrium_against_a_dense_scipy_minimisation():
     twin = Twin(_scene())
     state = twin.update(voltage=VOLTS)
     assert state.ok
     moved = np.max(np.abs(state.G - twin.reference.G))
     assert moved > 1e-6            # the voltages move the spacers: the check is not empty
-    pi, pack = _pi_model(twin.scene, VOLTS)
-    x0 = pack(twin.reference.points)        # from the reference (c), not the answer
-    s = np.where(np.arange(x0.size) % 7 == 4, 1.0, 1e-2)
-    s[7 * twin.scene.n:] = 1e-2
-    E_ref = 19600.0 * 1e-4
-
-    def f(z):
-        return pi(z * s) / E_ref
-
-    def jac(z, h=1e-20):            # complex step: exact to rounding
-        out = np.empty(z.size)
-        for j in range(z.size):
-            zc = z.astype(complex)
-            zc[j] += 1j * h
-            out[j] = f(zc).imag / h
-        return out
-
-    def hess(z, h=1e-6):
-        return 0.5 * (lambda M: M + M.T)(_fd(jac, z, np.full(z.size, h)))
-
-    res = minimize(f, x0 / s, jac=jac, hess=hess, method='trust-exact',
-                   options={'gtol': 1e-12, 'maxiter': 500})
-    x = res.x * s
-    assert np.max(np.abs(jac(res.x))) < 1e-8     # scaled: ~2e-7 N
-    assert np.linalg.eigvalsh(hess(res.x))[0] > 0
-    G = x[:7 * twin.scene.n].reshape(-1, 7)[:, 2:4]
+    G = dense_maxwell_minimum(twin.scene, VOLTS, twin.reference.points)   # from (c)
     np.testing.assert_allclose(state.G, G, rtol=0, atol=1e-9)
 
 

@@ -491,8 +491,9 @@ def rates(q, v, e, Q, u, level, P, fv, fe, fQ, L, UX, UY, UT, C, vde, a, kw, l0w
     segments(q, P, L, UX, UY, UT, sc)
     electrodes(L, u, Q, 0.0, P, C, et[:, 0], vde)      # et[:, 0]: the charge (unchanged)
     fold(L, vde, e, 0.0, P, kw, l0w, et, a)
-    kernels._evaluate(q, kw, l0w, int(0), P.lock, r, P.H, P.kF, P.HF, P.gg, P.clamp,
-                      P.has_frame, P.has_gravity, int(1), g, bT, sc)
+    # P.gg[:0]: no Maxwell weights (the electrode force is the electrodes' own term)
+    kernels._evaluate(q, kw, l0w, int(0), P.lock, r, P.H, P.kF, P.HF, P.gg[:0], P.gg,
+                      P.clamp, P.has_frame, P.has_gravity, int(1), g, bT, sc)
     if level == 0:
         for j in range(n):
             g[j] += alpha * mass[j] * v[j]
@@ -618,8 +619,8 @@ def stiffness_band(q, e, a, P, bT):
     aa = np.empty(N)
     fold(L, vde, e, 0.0, P, kw, l0w, et, aa)
     g = np.empty(q.shape[0])
-    V = kernels._evaluate(q, kw, l0w, int(0), P.lock, P.r, P.H, P.kF, P.HF, P.gg, P.clamp,
-                          P.has_frame, P.has_gravity, int(2), g, bT, sc)
+    V = kernels._evaluate(q, kw, l0w, int(0), P.lock, P.r, P.H, P.kF, P.HF, P.gg[:0], P.gg,
+                          P.clamp, P.has_frame, P.has_gravity, int(2), g, bT, sc)
     if P.maxwell:
         maxwell_tangent(L, UX, UY, UT, C, vde, 0.0, True, P, bT, sc)
     return V

@@ -24,8 +24,9 @@ capacitance of taxel i over its two DE lengths (dea_twin/model/laws.py,
 :func:`~dea_twin.model.laws.capacitance_terms`): the per-element part goes into each DE
 column's phi', phi'' (so :func:`pair_kernel` and the spacer's curvature term carry it),
 and the cross term between DE_i1 and DE_i2, -1/2 v^2 d2C (g1 g2^T + g2 g1^T) with
-g_a = J_a^T e_a, is added to taxel i's local block. Such an energy is evaluated on the
-numpy path only (``kernels.supports`` False): the compiled kernels know no voltage. With
+g_a = J_a^T e_a, is added to taxel i's local block. The compiled kernel evaluates the
+same terms (dea_twin/model/kernels.py, ``_evaluate`` with the Maxwell weights
+``kernels.maxwell_weights``), so the Newton fast path covers such an energy. With
 every v_i = 0 the voltage is None and the energy is the old model exactly.
 
 The Hessian is returned in LAPACK upper band storage, shape (BANDWIDTH + 1, n) = (11, n),

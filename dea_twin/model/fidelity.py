@@ -144,7 +144,8 @@ def solve_command(system, activation: np.ndarray, voltage: np.ndarray | None, q0
     m = _model(t.geometry, t)
     c = m.command_constants               # built once the kernel is known to cover t
     # (never under electromechanics 'maxwell': the compiled command solve softens the
-    # DEs by s a, it knows no voltage; system.energy is the enthalpy, on numpy's path)
+    # DEs by s a; system.energy is then the enthalpy, which solve_full hands to the
+    # compiled Newton of the energy, kernels.newton_solve)
     if kernels.backend() != 'numba' or c is None and not (
             kernels.supports(t) and system.scene.electromechanics != 'maxwell'):
         return solve_full(system.energy(activation, voltage), q0, tol=tol, max_iter=max_iter,
@@ -240,8 +241,9 @@ def mirror_pins(energy: Energy) -> np.ndarray:
     mirror x -> L + d - x, theta -> -theta, taxel i <-> N + 1 - i; for odd N that maps
     the middle spacer onto itself with theta -> -theta, so on the symmetric branch its
     rotation is exactly 0. (The outer spacers rotate, ~0.2 rad at nominal values.)
-    Empty for even N, any asymmetry, or where the compiled kernel (which holds pins)
-    does not cover the energy.
+    Empty for even N, any asymmetry (of the scene, the DE stiffnesses or, under
+    'maxwell', the DE voltages), or where the compiled kernel (which holds pins) does not
+    cover the energy.
     """
     if kernels.backend() != 'numba' or not kernels.supports(energy):
         return kernels.NO_PINS
@@ -258,6 +260,9 @@ def mirror_pins(energy: Energy) -> np.ndarray:
         return kernels.NO_PINS
     k_de = energy.k[:, 1:3]
     if not np.array_equal(k_de, k_de[::-1, ::-1]):     # DE_i1 <-> DE_(N+1-i)2
+        return kernels.NO_PINS
+    v = energy.voltage                                  # the Maxwell coupling's (or None)
+    if v is not None and not np.array_equal(v, v[::-1]):
         return kernels.NO_PINS
     return m.mirror_pins
 

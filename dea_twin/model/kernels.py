@@ -6,7 +6,9 @@ Two backends compute :meth:`dea_twin.model.energy.Energy.evaluate`:
 * ``'numba'``: one fused loop over the taxels that writes the gradient and the
   LAPACK upper band directly, for linear bias springs and the membrane laws
   'linear' (the paper's), 'neo_hookean' and 'gent' (:func:`_evaluate`; MODEL.md
-  11); 'tension_only' and the bistable bias fall back to numpy.
+  11), with or without the Maxwell enthalpy's -sum_i 1/2 C_i v_i^2 (electromechanics
+  'maxwell': an energy with DE voltages, :func:`maxwell_weights`); 'tension_only'
+  and the bistable bias fall back to numpy.
 
 The backend is chosen once at import: ``numba`` when it imports, else ``numpy``;
 the environment variable ``DEA_TWIN_BACKEND=numpy`` (or :func:`set_backend`)
@@ -50,8 +52,9 @@ except ImportError:  # pragma: no cover - exercised only without numba
         return values
 
 from .geometry import BANDWIDTH, N_LOCAL
-from .laws import MEMBRANE_LAWS
+from .laws import MEMBRANE_LAWS, capacitance_scale
 from .linalg import back_solve, cholesky_scaled
+from .sensing import EPS0
 from .status import Status
 
 BACKENDS = ('numpy', 'numba')
@@ -104,11 +107,27 @@ T_PER_TAXEL, T_TAIL = 11, 5
 
 
 def supports(energy) -> bool:
-    """The compiled kernel covers the energy: linear bias springs, the membrane laws
-    'linear', 'neo_hookean' and 'gent' (COMPILED_LAWS), and no DE voltage (the Maxwell
-    enthalpy of MODEL.md 11 is the numpy energy's: the kernels know no voltage)."""
-    return (energy.membrane_model in COMPILED_LAWS and not energy.bistable
-            and getattr(energy, 'voltage', None) is None)
+    """The compiled kernel covers the energy: linear bias springs and the membrane laws
+    'linear', 'neo_hookean' and 'gent' (COMPILED_LAWS), with DE voltages or without (the
+    Maxwell enthalpy of MODEL.md 11: :func:`maxwell_weights`)."""
+    return energy.membrane_model in COMPILED_LAWS and not energy.bistable
+
+
+# The Maxwell weights of an energy without DE voltages: empty, so that _evaluate skips the
+# enthalpy with one branch (writeable C-contiguous float64, the type of every weights
+# array: one specialisation; compiled callers pass an empty slice of one of their arrays).
+NO_VOLTAGE = np.empty(0)
+
+
+def maxwell_weights(energy) -> np.ndarray:
+    """(N,) m_i = 1/2 v_i^2 eps_i / (z0_i A0_i) [J/m^4] of an energy with DE voltages v
+    (MODEL.md 11): its enthalpy term is -1/2 C_i v_i^2 = -m_i A_i^2, A_i the DE's annulus
+    area (:func:`maxwell_terms`); :data:`NO_VOLTAGE` (empty) when ``energy.voltage`` is
+    None."""
+    v = energy.voltage
+    if v is None:
+        return NO_VOLTAGE
+    return 0.5 * v * v * packed(energy).cap
 
 
 class Packed:
@@ -117,7 +136,7 @@ class Packed:
     the commands, which differ only there, share their template's Packed)."""
 
     __slots__ = ('l0', 'r', 'H', 'kF', 'HF', 'gg', 'clamp', 'has_frame', 'has_gravity',
-                 'n_taxels', 'n', 'T', 'law', 'lock')
+                 'n_taxels', 'n', 'T', 'law', 'lock', 'cap')
 
     def __init__(self, energy):
         geo = energy.geometry
@@ -141,6 +160,9 @@ class Packed:
         self.gg = (np.array(energy.gravity_gradient, dtype=float) if self.has_gravity
                    else np.zeros(energy.n))
         self.clamp = np.array(geo.clamp_right, dtype=float)
+        s = geo.scene        # eps / (z0 A0) (N,) [F/m^4]: the capacitance's scale (laws.py)
+        self.cap = capacitance_scale(s.spacer_radius, s.de_length, s.de_thickness,
+                                     EPS0 * s.relative_permittivity)
 
 
 @jit_inline
@@ -166,8 +188,9 @@ def evaluate(energy, q: np.ndarray, order: int = 2):
     q = np.ascontiguousarray(q, dtype=float)
     g = np.empty(p.n) if order >= 1 else np.empty(0)
     bT = np.empty((p.n if order >= 2 else 0, BANDWIDTH + 1))
-    V = _evaluate(q, _k(energy), p.l0, p.law, p.lock, p.r, p.H, p.kF, p.HF, p.gg, p.clamp,
-                  p.has_frame, p.has_gravity, int(order), g, bT, local_scratch())
+    V = _evaluate(q, _k(energy), p.l0, p.law, p.lock, p.r, p.H, p.kF, p.HF,
+                  maxwell_weights(energy), p.gg, p.clamp, p.has_frame, p.has_gravity,
+                  int(order), g, bT, local_scratch())
     return V, (g if order >= 1 else None), (bT.T if order >= 2 else None)
 
 
@@ -189,8 +212,9 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     q = np.empty(p.n)                          # the answer: the caller keeps it
     HzT = np.empty((p.n, BANDWIDTH + 1))       # kept too (SolveResult.hessian)
     work, out = _work(p.n)
-    status = _newton_short(q0, q, _k(energy), p.T, s, p.gg, p.clamp, pins, e_ref, norm_scale,
-                           tol, max_iter, max_step, p.has_frame, p.has_gravity, work, HzT)
+    status = _newton_short(q0, q, _k(energy), p.T, maxwell_weights(energy), s, p.gg, p.clamp,
+                           pins, e_ref, norm_scale, tol, max_iter, max_step, p.has_frame,
+                           p.has_gravity, work, HzT)
     return _newton_answer(status, q, HzT, out)
 
 
@@ -261,8 +285,8 @@ def tangent_step(energy, q0: np.ndarray, s: np.ndarray, e_ref: float):
     HzT = np.empty((n, BANDWIDTH + 1))
     _, out, g, band, dinv, *_ = _scratch(n)
     ok = _tangent(q, s, e_ref, _k(energy), pk.l0, pk.law, pk.lock, pk.r, pk.H, pk.kF, pk.HF,
-                  pk.gg, pk.clamp, pk.has_frame, pk.has_gravity, gz, HzT, p, q_new, out, g,
-                  band, dinv, local_scratch())
+                  maxwell_weights(energy), pk.gg, pk.clamp, pk.has_frame, pk.has_gravity, gz,
+                  HzT, p, q_new, out, g, band, dinv, local_scratch())
     return ok, q_new, float(out[0]), gz, HzT.T, p
 
 
@@ -342,10 +366,13 @@ def free_slot(i, N, a):
 
 # The work rows (N_LOCAL,) of one taxel's element loop (:func:`local_scratch`): X, its
 # gradient, a column of the Cholesky factor (BANDWIDTH + 1 = N_LOCAL entries), then its
-# Hessian (N_LOCAL rows).
+# Hessian (N_LOCAL rows), the membrane segments' (phi, phi') (SCRATCH_LAW: entries 0-3,
+# 4-7) and phi'' (SCRATCH_LAW + 1: 0-3), and the Maxwell cross term's g_1, g_2
+# (SCRATCH_CROSS, SCRATCH_CROSS + 1: d l_DE,i1 / d(local), d l_DE,i2 / d(local)).
 SCRATCH_X, SCRATCH_G, SCRATCH_L, SCRATCH_H = 0, 1, 2, 3
 SCRATCH_LAW = SCRATCH_H + N_LOCAL
-SCRATCH_ROWS = SCRATCH_LAW + 1
+SCRATCH_CROSS = SCRATCH_LAW + 2
+SCRATCH_ROWS = SCRATCH_CROSS + 2
 
 
 @_jit
@@ -440,17 +467,36 @@ def law_terms(law, l, k, l0, J):
             c * (ddI / room + dI * dI / (J * room * room)))
 
 
+@jit_inline
+def maxwell_terms(m, r, l1, l2):
+    """(-1/2 C v^2 [J], its derivative in either DE length l1, l2 [N], every second
+    derivative [N/m]) of one taxel: C v^2 / 2 = m A^2, A = pi ((r + lbar)^2 - r^2) the
+    annulus of radial width lbar = (l1 + l2) / 2 around the spacer radius r [m], m its
+    Maxwell weight (:func:`maxwell_weights`; MODEL.md 5, 11; laws.capacitance_terms is
+    the numpy form)."""
+    lb = 0.5 * (l1 + l2)
+    A = np.pi * ((r + lb) * (r + lb) - r * r)
+    dA = 2.0 * np.pi * (r + lb)                 # dA / dlbar; d2A / dlbar2 = 2 pi
+    return -m * A * A, -m * A * dA, -0.5 * m * (dA * dA + A * 2.0 * np.pi)
+
+
 @jit_borrowed
-def _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, order, g,
-              bT, sc):
+def _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, mw, gg, clamp, has_frame, has_gravity, order,
+              g, bT, sc):
     """V(q) [J]; fills g (n,) for order >= 1 and, for order 2, bT (n, 11), the transpose of
     the upper band: bT[j, u + i - j] = H[i, j] (contiguous per column, for the Cholesky).
     sc: :func:`local_scratch`. The membrane segments (S_i1, DE_i1, DE_i2, S_i2) by the law
     of code ``law`` (:func:`law_terms`, once per segment before the unrolled element loop;
     lock (4,) Gent's J_m of those columns; 0: the paper's linear springs, every law branch
     skipped): V = +inf past Gent's locking (its gradient NaN), which the Newton kernels
-    reject. Every caller passes the same argument types (C-contiguous writeable float64
-    arrays, int64 ``law`` and ``order``: see dea_twin/model/jit.py), so it compiles once."""
+    reject. mw: (N,) the Maxwell weights (:func:`maxwell_weights`), or empty (no voltage:
+    every Maxwell branch skipped). The Maxwell enthalpy -1/2 C_i v_i^2 of taxel i
+    (:func:`maxwell_terms`) joins the DE segments' phi' and phi'' before the element loop,
+    as the laws do (so the pair stiffness and the spacer's curvature term carry it); its
+    DE_i1-DE_i2 cross term -1/2 v^2 d2C (g1 g2^T + g2 g1^T), g_a = d l_a / d(local), is
+    added to the taxel's block after it. Every caller passes the same argument types
+    (C-contiguous writeable float64 arrays, int64 ``law`` and ``order``: see
+    dea_twin/model/jit.py), so it compiles once."""
     N = r.shape[0]
     n = q.shape[0]
     u = BANDWIDTH
@@ -461,7 +507,11 @@ def _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_grav
     X = sc[SCRATCH_X]
     gl = sc[SCRATCH_G]
     Hl = sc[SCRATCH_H:SCRATCH_H + N_LOCAL]
-    LT = sc[SCRATCH_LAW]        # (phi, phi', phi'') of the four membrane segments, by law
+    LT = sc[SCRATCH_LAW]        # (phi, phi') of the four membrane segments, by law
+    LT2 = sc[SCRATCH_LAW + 1]   # and their phi''
+    G1, G2 = sc[SCRATCH_CROSS], sc[SCRATCH_CROSS + 1]
+    maxwell = mw.shape[0] != 0
+    tabled = law != 0 or maxwell     # the membrane segments' terms come from LT, LT2
     # (tail slot x, head slot x) of the five springs; -1: no tail (the bias anchor).
     tails, heads = SPRING_TAILS, SPRING_HEADS
     V = 0.0
@@ -477,19 +527,41 @@ def _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_grav
             Hl[:, :] = 0.0
         fth0 = 0.0
         fth1 = 0.0
-        if law != 0:
+        if tabled:
             for t in range(4):
                 ux, uy = separation(X, t, rc0, rc1, Hb[i])
-                LT[t], LT[4 + t], LT[8 + t] = law_terms(law, np.sqrt(ux * ux + uy * uy),
-                                                        k[i, t], l0[i, t], lock[t])
+                LT[t], LT[4 + t], LT2[t] = law_terms(law, np.sqrt(ux * ux + uy * uy),
+                                                     k[i, t], l0[i, t], lock[t])
+        cross = 0.0
+        if maxwell:
+            # -1/2 C v^2 over the two DE lengths: its l-derivatives join both DE columns
+            u1x, u1y = separation(X, 1, rc0, rc1, Hb[i])
+            u2x, u2y = separation(X, 2, rc0, rc1, Hb[i])
+            l1, l2 = np.sqrt(u1x * u1x + u1y * u1y), np.sqrt(u2x * u2x + u2y * u2y)
+            pe, dpe, cross = maxwell_terms(mw[i], r[i], l1, l2)
+            V += pe
+            LT[5] += dpe
+            LT[6] += dpe
+            LT2[1] += cross
+            LT2[2] += cross
+            if order >= 2:
+                # g_a = J_a^T e_a: DE_i1 B -> C (slots 2, 3 | 4, 5), DE_i2 D -> E (4, 5 |
+                # 7, 8), both with u_theta = r (sin, -cos) on slot 6
+                e1x, e1y, e2x, e2y = u1x / l1, u1y / l1, u2x / l2, u2y / l2
+                G1[:] = 0.0
+                G2[:] = 0.0
+                G1[2], G1[3], G1[4], G1[5] = -e1x, -e1y, e1x, e1y
+                G2[4], G2[5], G2[7], G2[8] = -e2x, -e2y, e2x, e2y
+                G1[6] = e1x * rc1 - e1y * rc0
+                G2[6] = e2x * rc1 - e2y * rc0
         for t in literal_unroll(SPRING_KINDS):
             ta, hd = tails[t], heads[t]
             ux, uy = separation(X, t, rc0, rc1, Hb[i])
             ll = np.sqrt(ux * ux + uy * uy)
-            if law != 0 and t < 4:
+            if tabled and t < 4:
                 V += LT[t]
                 dphi = LT[4 + t]
-                kk = LT[8 + t]
+                kk = LT2[t]
             else:
                 st = ll - l0[i, t]
                 kk = k[i, t]
@@ -520,6 +592,10 @@ def _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_grav
             _add_spring_hessian(Hl, t, ta, hd, K00, K01, K11, uthx, uthy)
         if order >= 2:
             Hl[6, 6] += fth0 * rc0 + fth1 * rc1
+            if maxwell:       # the cross term of C(l1 + l2), over slots 2 .. 8
+                for a in range(2, 9):
+                    for b in range(2, 9):
+                        Hl[a, b] += cross * (G1[a] * G2[b] + G2[a] * G1[b])
         if has_frame and kF[i] != 0.0:
             dx, dy = X[9] - HF[i, 0], X[10] - HF[i, 1]
             V += 0.5 * kF[i] * (dx * dx + dy * dy)
@@ -606,13 +682,14 @@ def _pin(gz, bT, pins, s, e_ref):
 
 
 @jit_borrowed
-def _tangent(q, s, e_ref, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, gz,
-             Hz, p, q_new, out, g, band, dinv, sc):
+def _tangent(q, s, e_ref, k, l0, law, lock, r, Hb, kF, HF, mw, gg, clamp, has_frame,
+             has_gravity, gz, Hz, p, q_new, out, g, band, dinv, sc):
     # g, band, dinv: work arrays (see _scratch). Hz: (n, 11) transposed scaled band at q.
-    # law, lock: the membrane law's code and Gent's J_m (4,) (Packed).
+    # law, lock: the membrane law's code and Gent's J_m (4,) (Packed); mw: the Maxwell
+    # weights (N,) or empty (maxwell_weights).
     n = q.shape[0]
-    out[0] = _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
-                       int(2), g, band, sc)
+    out[0] = _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, mw, gg, clamp, has_frame,
+                       has_gravity, int(2), g, band, sc)
     for j in range(n):
         gz[j] = g[j] * s[j] / e_ref
         p[j] = -gz[j]
@@ -649,17 +726,19 @@ def _accepted(V, V_try, gz, p, g_try, s, e_ref, gmax):
 
 @jit_borrowed
 def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, law, lock, r, Hb, kF, HF,
-            gg, clamp, has_frame, has_gravity, pins, gz, Hz, out, g, band, dinv, p, dq, q_try,
-            g_try, b_try, sc):
+            mw, gg, clamp, has_frame, has_gravity, pins, gz, Hz, out, g, band, dinv, p, dq,
+            q_try, g_try, b_try, sc):
     # Hz: (n, 11) transposed scaled band, filled at the returned point. g .. b_try: work
     # arrays (n,) or (n, 11) (see _scratch), overwritten before they are read; sc: see
     # local_scratch. The band is factorised in place (a smaller working set than a
     # separate factor). pins: indices of coordinates held at their q0 values (see _pin).
     # law, lock: the membrane law's code and Gent's J_m (4,) (Packed; V = inf past locking:
-    # NOT_FINITE at q0, a rejected step after it, so the trust region decides).
+    # NOT_FINITE at q0, a rejected step after it, so the trust region decides); mw: the
+    # Maxwell weights (N,) or empty (maxwell_weights: the enthalpy's Hessian may be
+    # indefinite past a fold, which hands over to the trust region like any other).
     n = q.shape[0]
-    V = _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity, int(2),
-                  g, band, sc)
+    V = _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, mw, gg, clamp, has_frame, has_gravity,
+                  int(2), g, band, sc)
     evaluations = 1
     iterations = 0
     status = Status.FALLBACK.value
@@ -698,7 +777,7 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, law, lock, 
         for j in range(n):
             dq[j] = s[j] * p[j]
         _arc_step(q, dq, Hb, q_try)
-        V_try = _evaluate(q_try, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame,
+        V_try = _evaluate(q_try, k, l0, law, lock, r, Hb, kF, HF, mw, gg, clamp, has_frame,
                           has_gravity, int(2), g_try, b_try, sc)
         evaluations += 1
         for t in range(pins.shape[0]):
@@ -712,8 +791,8 @@ def _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0, law, lock, 
         band, b_try = b_try, band
     if status != Status.CONVERGED:  # converged: gz, Hz are those at q; else band may be factorised
         if np.isfinite(V):
-            _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, gg, clamp, has_frame, has_gravity,
-                      int(2), g, band, sc)
+            _evaluate(q, k, l0, law, lock, r, Hb, kF, HF, mw, gg, clamp, has_frame,
+                      has_gravity, int(2), g, band, sc)
         _scale(g, band, s, e_ref, gz, Hz)
     out[0] = iterations
     out[1] = evaluations
@@ -794,11 +873,12 @@ def _largest_move(a, b, w):
 
 
 @jit_borrowed
-def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_iter, max_step,
-                  has_frame, has_gravity, work, Hz):
+def _newton_short(q0, q, k, T, mw, s, gg, clamp, pins, e_ref, norm_scale, tol, max_iter,
+                  max_step, has_frame, has_gravity, work, Hz):
     """:func:`_newton` from q = q0 (q: the answer), with its constants and work arrays in
-    a few arrays (T: see Packed; work: see _work_layout): the same computation, a third
-    of the arguments to dispatch; out[6] = the largest move max_j |q_j - q0_j| / s_j."""
+    a few arrays (T: see Packed; mw: the Maxwell weights, maxwell_weights; work: see
+    _work_layout): the same computation, a third of the arguments to dispatch; out[6] =
+    the largest move max_j |q_j - q0_j| / s_j."""
     n = q.shape[0]
     for j in range(n):
         q[j] = q0[j]
@@ -810,7 +890,7 @@ def _newton_short(q0, q, k, T, s, gg, clamp, pins, e_ref, norm_scale, tol, max_i
     N = (n + 2) // 9
     l0, r, H, kF, HF, lock = _blocks(T, N)
     status = _newton(q, s, e_ref, norm_scale, tol, max_iter, max_step, k, l0,
-                     int(T[T_PER_TAXEL * N + 4]), lock, r, H, kF, HF, gg, clamp, has_frame,
+                     int(T[T_PER_TAXEL * N + 4]), lock, r, H, kF, HF, mw, gg, clamp, has_frame,
                      has_gravity, pins, W[0], Hz, out, W[1], B[0], W[2], W[3], W[4], W[5], W[6],
                      B[1], sc)
     move = 0.0
@@ -845,6 +925,7 @@ def _newton_command(a, C, q0, q, tol, max_iter, max_step, work, Hz):
             k[i, t] = k0[i, t]
     if not _soften(k, k0[:, 1], drop, a) < 1.0:
         return Status.SOFTENED_AWAY.value
-    return _newton_short(q0, q, k, T, s, gg, clamp, NO_PINS, e_ref,
+    # T[:0]: no Maxwell weights (a command softens the DEs by s a: no voltage)
+    return _newton_short(q0, q, k, T, T[:0], s, gg, clamp, NO_PINS, e_ref,
                          norm_scale, tol, max_iter, max_step, has_frame, has_gravity, work,
                          Hz)

@@ -100,14 +100,20 @@ class CapacitanceTerms:
     ddC: np.ndarray
 
 
+def capacitance_scale(r, l_de0, z0, eps):
+    """eps / (z0 A0) [F/m^4], A0 = pi ((r + l_de0)^2 - r^2): C = eps A^2 / (z0 A0) is this
+    times A^2 (MODEL.md 5); arrays (N,) in SI units, eps = eps0 eps_r [F/m]."""
+    A0 = np.pi * ((r + l_de0) ** 2 - r * r)
+    return eps / (z0 * A0)
+
+
 def capacitance_terms(l1, l2, r, l_de0, z0, eps) -> CapacitanceTerms:
     """C = eps A(l)^2 / (z0 A0), l = (l1 + l2) / 2, A(l) = pi ((r + l)^2 - r^2), A0 = A(l_de0)
     (MODEL.md 5); arrays (N,) in SI units, eps = eps0 eps_r [F/m]."""
     l = 0.5 * (np.asarray(l1, dtype=float) + np.asarray(l2, dtype=float))
     A = np.pi * ((r + l) ** 2 - r * r)
-    A0 = np.pi * ((r + l_de0) ** 2 - r * r)
     dA = 2.0 * np.pi * (r + l)                     # dA/dl
-    c = eps / (z0 * A0)
+    c = capacitance_scale(r, l_de0, z0, eps)
     C = c * A * A
     dC_dl = 2.0 * c * A * dA
     ddC_dl = 2.0 * c * (dA * dA + A * 2.0 * np.pi)

@@ -123,9 +123,10 @@ def solve_stage(si, c, task, P, mem, w):
         if limited:
             limit_current(psQ, c, task, P, C, Q, vde)
         fold(L, vde, pse, c, P, w.kw, w.l0w, e, a)
-        V = kernels._evaluate(q, w.kw, w.l0w, int(0), P.lock, P.r, P.H, P.kF, P.HF, P.gg,
-                              P.clamp, P.has_frame, P.has_gravity, int(2 if new else 1), g, bT,
-                              sc)
+        # P.gg[:0]: no Maxwell weights (the electrode force is maxwell_tangent's, below)
+        V = kernels._evaluate(q, w.kw, w.l0w, int(0), P.lock, P.r, P.H, P.kF, P.HF, P.gg[:0],
+                              P.gg, P.clamp, P.has_frame, P.has_gravity, int(2 if new else 1),
+                              g, bT, sc)
         if not np.isfinite(V):
             code, its = NOT_FINITE, it
             break
