@@ -604,7 +604,7 @@ def stiffness_band(q, e, a, P, bT):
     (n, 11), the transposed upper band (zeroed here); returns the folded energy's value
     (not finite: a Gent segment at or past locking). The stage solve's own tangent at
     c = 0 and M = D = 0 (:func:`fold`, :func:`maxwell_tangent`), for modes and
-    linearize (allocates)."""
+    linearize (allocates; :func:`stiffness_at` is its core)."""
     N = P.r.shape[0]
     L, UX, UY, UT = geometry(q, P)
     sc = local_scratch()
@@ -617,8 +617,18 @@ def stiffness_band(q, e, a, P, bT):
     l0w = np.empty((N, 5))
     et = np.empty((N, 4))
     aa = np.empty(N)
-    fold(L, vde, e, 0.0, P, kw, l0w, et, aa)
     g = np.empty(q.shape[0])
+    return stiffness_at(q, e, vde, C, P, L, UX, UY, UT, kw, l0w, et, aa, g, bT, sc)
+
+
+@jit_inline
+def stiffness_at(q, e, vde, C, P, L, UX, UY, UT, kw, l0w, et, aa, g, bT, sc):
+    """:func:`stiffness_band` at the segment geometry (L, UX, UY, UT) of q (n,), the DE
+    voltages vde (N,) [V] held and the capacitances C (N,) [F]: bT (n, 11) the Hessian,
+    g (n,) the gradient; returns the folded energy's value. kw, l0w (N, 5), et (N, 4+),
+    aa (N,): work (the fold's outputs); sc: :func:`kernels.local_scratch`. Allocates
+    nothing (the stepper's Maxwell pull-in event, integrator/events.py)."""
+    fold(L, vde, e, 0.0, P, kw, l0w, et, aa)
     V = kernels._evaluate(q, kw, l0w, int(0), P.lock, P.r, P.H, P.kF, P.HF, P.gg[:0], P.gg,
                           P.clamp, P.has_frame, P.has_gravity, int(2), g, bT, sc)
     if P.maxwell:

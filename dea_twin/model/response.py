@@ -262,9 +262,11 @@ def status_of(raw, level: str, dsys: DynamicSystem) -> tuple[bool, Status, str]:
         return True, Status.INTEGRATED, (f'{level} response integrated to the last output time '
                                         f'({raw.steps} steps)')
     if raw.code == PULL_IN:
+        why = ('the Hessian of its enthalpy Pi + W at its present voltage is no longer '
+               'positive definite (the Maxwell pull-in, MODEL.md 11)' if dsys.maxwell else
+               'its DE lost all its stiffness (1 - s a + g exp(-(t - t_1)/tau) <= 0)')
         return False, Status.PULL_IN, (f'pull-in of taxel {raw.event_taxel + 1} at '
-                                       f't = {raw.event_time:.9g} s: its DE lost all its '
-                                       f'stiffness (1 - s a + g exp(-(t - t_1)/tau) <= 0); '
+                                       f't = {raw.event_time:.9g} s: {why}; '
                                        f'no state after it is returned')
     if raw.code == BRANCH_LOST:
         return False, Status.FOLD, (f'the quasi-static branch ends at t = {raw.event_time:.9g} s '

@@ -162,6 +162,9 @@ class Work(NamedTuple):
     eta: np.ndarray         # (1,) the Newton contraction eta = rate / (1 - rate)
     us: np.ndarray          # (N,) [V] the input u at the stage being solved (:mod:`.inputs`)
     Yf: np.ndarray          # (S, N) [C/m^2] eps E of each DE at each stage (breakdown)
+    Kb: np.ndarray          # (n, BANDWIDTH + 1) the Maxwell pull-in's Hessian, factorised
+    Kd: np.ndarray          # (n,) its inverse pivots (0: not reached)
+    Kx: np.ndarray          # (2, N) its charges and activations (work)
 
 
 @jit_inline
@@ -178,4 +181,5 @@ def new_work(n, N, S):
                 np.empty(N), np.empty(N), np.empty(N), np.zeros(n), np.empty((N, 5)),
                 np.empty((N, 5)), np.empty(5, np.int64), np.empty(5), kernels.local_scratch(),
                 np.zeros((2, N, 4)), np.zeros((2, N)), np.empty((2, 3 * n + 15 * N)),
-                np.zeros(1, np.int64), np.ones(1), np.empty(N), np.zeros((S, N)))
+                np.zeros(1, np.int64), np.ones(1), np.empty(N), np.zeros((S, N)),
+                np.empty((n, B)), np.empty(n), np.empty((2, N)))
