@@ -265,6 +265,18 @@ class Walk:
         self.t = te
         self.stretch = None
 
+    def _break_from(self, s: Stretch, y: DynState, te: float, i: int, counts) -> 'Step | None':
+        """Taxel i breaks down at te [s], reached from y (integrated on to te without the
+        event when y is before it: :meth:`reintegrate`); the failed Step when that
+        integration fails, else None (the walk goes on from te)."""
+        if te > y.t:
+            raw, y = self.reintegrate(s, y, te)
+            _count(counts, raw)
+            if raw.code != OK:
+                return self._failed(raw, counts)
+        self.break_down(s, te, i, y)
+        return None
+
     def finish(self, s: Stretch, y: DynState) -> None:
         """The stretch s ends at its b with the state y: the amplifier moved on, the faults
         appearing there applied (Events; a stuck channel frozen, a charge dumped)."""
@@ -308,13 +320,9 @@ class Walk:
                 te, i = s.broke
                 if t1 <= te:
                     return self._row(s, self._inside(s, t1, s.last), counts)
-                y = s.last
-                if te > y.t:
-                    raw2, y = self.reintegrate(s, y, te)
-                    _count(counts, raw2)
-                    if raw2.code != OK:
-                        return self._failed(raw2, counts)
-                self.break_down(s, te, i, y)
+                failed = self._break_from(s, s.last, te, i, counts)
+                if failed is not None:
+                    return failed
                 continue
             if s.segment is not None and t1 <= (s.b if s.done else s.segment.t1):
                 return self._row(s, self._inside(s, t1, s.final), counts)
@@ -341,12 +349,9 @@ class Walk:
                 # integrator's crossing times and step when it stopped, as one integration
                 y = (s.y if s.last is None
                      else replace(s.last, crossed=raw.crossed, h=raw.next_step))
-                if te > y.t:
-                    raw2, y = self.reintegrate(s, y, te)
-                    _count(counts, raw2)
-                    if raw2.code != OK:
-                        return self._failed(raw2, counts)
-                self.break_down(s, te, i, y)
+                failed = self._break_from(s, y, te, i, counts)
+                if failed is not None:
+                    return failed
                 continue
             if raw.code != OK:
                 if raw.code == PULL_IN and reached and raw.segment is not None:
