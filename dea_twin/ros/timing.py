@@ -15,7 +15,8 @@ of steps (:class:`Pace`): the steps the ROS clock (times ``real_time_factor``) s
 are due, or with ``real_time_factor`` 0 (as fast as it can) a batch sized so the
 callback takes about CALLBACK_BUDGET (the steps and their publication: the node
 publishes every step, issue 19). The command is held throughout a batch; the node calls
-``Twin.advance(time_step)`` once per step: a chain of advance calls takes the
+``Twin.advance(time_step)`` once per step (to the next time of the stamps' nanosecond
+grid, :func:`next_time`): a chain of advance calls takes the
 integrator steps one call over the same time takes (the integrator's steps are its
 own), so a batch gives the trajectory one call would, and every state of the grid to
 publish. A command that arrives during a callback acts from the first step of the next
@@ -82,6 +83,24 @@ def step_period(time_step: float, real_time_factor: float) -> float:
         raise SceneError(f'time_step / real_time_factor = {period:.6g} s: the node would step '
                          f'less often than every {MAX_STEP_PERIOD:g} s')
     return max(period, STEP_PERIOD_FLOOR)
+
+
+def next_time(t: float, time_step: float) -> float:
+    """The simulated time [s] one ``time_step`` after ``t``, on the grid of whole
+    nanoseconds the node's stamps use when time_step is a whole number of them.
+
+    A sum of time_steps drifts off that grid (1000 steps of 1e-3 s end at
+    1.0000000000000007 s; two grid times in three fall an ulp or more below their
+    decimal): the state stamped 12.345 s would then be at 12.344999999999999 s, before a
+    fault set ``@12.345``, and its /diagnostics would say the taxel is OK. The node asks
+    ``Twin.advance(next_time(t, h) - t)``: that difference is exact (Sterbenz: the two
+    are within a factor 2 of each other, or t is 0), so t + dt is the grid time itself,
+    the float nearest to k ns / 1e9, which is also the float of its stamp in seconds.
+    A time_step of fractional nanoseconds keeps the plain sum."""
+    step_ns = round(time_step * 1e9)
+    if step_ns < 1 or abs(time_step * 1e9 - step_ns) > 1e-6:
+        return t + time_step
+    return (round(t * 1e9) + step_ns) / 1e9
 
 
 @dataclass

@@ -59,7 +59,7 @@ from .health import Counters, Health, behind, physical, solve_values, time_value
 from .params import (check_node_scene, descriptor, fault_texts, heartbeat_period,
                      node_arguments, to_scene_value)
 from .taxel_health import TaxelBoard
-from .timing import Hold, Pace, RateMeter, SensorSchedule, step_period
+from .timing import Hold, Pace, RateMeter, SensorSchedule, next_time, step_period
 from .topics import CLOCK_QOS, CLOCK_TOPIC, RESET_SERVICE, TOPIC_BY_NAME
 
 # /diagnostics period [s] (and at once on news): the diagnostic_aggregator's 1 Hz. At
@@ -338,7 +338,8 @@ class TwinNode(Node):
                 self._publish_diagnostics(self._last_solve)
 
     def _integrate(self, steps: int) -> State | None:
-        """``steps`` calls of Twin.advance(time_step), then every good step published
+        """``steps`` calls of Twin.advance(time_step) (each to the next time of the stamps'
+        nanosecond grid: :func:`~dea_twin.ros.timing.next_time`), then every good step published
         (:meth:`_publish_steps`), the whole timed to size the next batch: the last state
         (a failed one ends the batch: ok False; the good steps before it are published),
         or None (the health set to ERROR) when a step raised.
@@ -349,13 +350,14 @@ class TwinNode(Node):
         state of the time_step grid exists to be published."""
         twin = self._twin
         held = commands.held(self._hold.command, twin.scene.n)
-        dt = twin.scene.time_step
+        h = twin.scene.time_step
         start = time.perf_counter()
         made: list[State] = []
         state = None
         try:
             for _ in range(steps):
-                state = twin.advance(dt, **held)
+                t = twin.state.t        # each step ends on the stamps' grid (next_time)
+                state = twin.advance(next_time(t, h) - t, **held)
                 if not state.ok:
                     self._pace.restart()
                     return state

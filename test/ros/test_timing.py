@@ -11,7 +11,8 @@ import pytest
 
 from dea_twin.model.errors import SceneError
 from dea_twin.ros.timing import (BATCH_GROWTH, CALLBACK_BUDGET, MAX_BATCH_SPAN, MAX_DEBT,
-                                 MAX_STEP_PERIOD, STEP_PERIOD_FLOOR, Pace, step_period)
+                                 MAX_STEP_PERIOD, STEP_PERIOD_FLOOR, Pace, next_time,
+                                 step_period)
 
 DT = 1e-4                         # [s], not the scene's default
 OVERHEAD, PER_STEP = 37e-6, 23e-6   # [s] a call's cost: OVERHEAD + PER_STEP * steps
@@ -96,3 +97,24 @@ def test_step_period():
     assert math.isclose(step_period(MAX_STEP_PERIOD, 1.0), MAX_STEP_PERIOD)
     with pytest.raises(SceneError, match='less often'):
         step_period(1.0, 1e-4)
+
+
+@pytest.mark.parametrize('h', [1e-3, 2.5e-4, 7e-6, 0.1])
+def test_next_time_keeps_a_chain_of_steps_on_the_nanosecond_grid(h):
+    # the plain sum drifts off the grid (what made a state stamped at a fault's onset
+    # read as before it); every time here is the float of its own 9-decimal text
+    t, plain, off = 0.0, 0.0, 0
+    step_ns = round(h * 1e9)
+    for k in range(1, 5001):
+        dt = next_time(t, h) - t
+        assert dt > 0 and t + dt == next_time(t, h)         # the difference is exact
+        t += dt
+        plain += h
+        assert t == k * step_ns / 1e9 == float(f'{t:.9f}')
+        off += plain != float(f'{plain:.9f}')
+    assert off > 100                    # the plain sum is off the grid (the bug shown)
+
+
+def test_next_time_snaps_an_off_grid_start_and_keeps_fractional_steps():
+    assert next_time(0.0123456789004, 1e-3) == 0.013345679
+    assert next_time(0.0, 1.5e-9) == 1.5e-9 and next_time(3e-9, 1.5e-9) == 3e-9 + 1.5e-9
