@@ -9,7 +9,10 @@ taxel fully activated). Rows, each in scenes/s (scene = reference + command):
 * ``serial loop``: what one writes without the study runner, one process, a cold
   ``Twin(scene)`` and an ``update`` per scene;
 * ``chunks, cold starts``: the runner's chunks as a study runs them by default (a cold
-  start per scene) without Dask (``--workers 0``), Parquet included;
+  start per scene, batched: dea_twin/model/batch.py) without Dask (``--workers 0``),
+  Parquet included;
+* ``chunks, one by one``: the same with the batch off (a ``Twin`` per scene: what the
+  batch stands in for, the same rows);
 * ``chunks, warm starts``: the same with ``warm_start: true`` (each scene followed from
   its neighbour, ``Twin.reconfigure``);
 * ``1 worker``, ``2 workers``: the default chunks on a LocalCluster (processes, 1 thread
@@ -21,9 +24,9 @@ included), issue 17's targets:
 
 * a 20 000-scene N = 3 Monte Carlo study against the plain loop over the same scenes
   (the loop's time extrapolated from its rate on LOOP_SCENES scenes: a loop has no
-  start-up), target <= 0.6x;
-* a 1e5-scene one, and from the two runs the time of 1e6 scenes (the 1e5 run plus
-  9e5 scenes at the marginal cost between the two runs), target <= 120 s;
+  start-up), target <= 0.6x; on 2 workers and as the command line runs it by default
+  (in this process when the study is estimated to be short);
+* a 1e5-scene one and a 1e6-scene one on 2 workers, target <= 120 s for 1e6;
 * the per-scene cost of the runner's chunks against the loop's, target <= 1.3x.
 """
 
@@ -122,6 +125,8 @@ def measure(quick: bool = False) -> dict:
             row = {'taxels': n, 'serial loop': serial_loop(small),
                    'serial loop, same outputs': serial_loop(small, same_outputs=True),
                    'chunks, cold starts': runner(cold, os.path.join(tmp, 'o'), workers=0),
+                   'chunks, one by one': runner(cold, os.path.join(tmp, 'o'), workers=0,
+                                                batched=False),
                    'chunks, warm starts': runner(big, os.path.join(tmp, 'o'), workers=0)}
             for workers in (1, 2):
                 t0 = time.perf_counter()
@@ -146,13 +151,14 @@ def measure(quick: bool = False) -> dict:
     return report
 
 
-def _fresh_run(tmp: str, scenes: int) -> tuple[float, Any]:
-    """Wall time [s] and report of a cold-start N = 3 study on a fresh 2-worker cluster."""
+def _fresh_run(tmp: str, scenes: int, workers: int | None = 2) -> tuple[float, Any]:
+    """Wall time [s] and report of a cold-start N = 3 study on a fresh cluster of
+    ``workers`` (None: as the command line chooses by default)."""
     from ..study import load_study, run_study
     study = load_study(_study_file(tmp, 3, scenes, warm=False))   # the default
     out = os.path.join(tmp, f'fresh_{scenes}')
     t0 = time.perf_counter()
-    r = run_study(study, out, workers=2, progress=False)
+    r = run_study(study, out, workers=workers, progress=False)
     dt = time.perf_counter() - t0
     r = (r, sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out)) / 1e6)
     shutil.rmtree(out, ignore_errors=True)
@@ -160,29 +166,29 @@ def _fresh_run(tmp: str, scenes: int) -> tuple[float, Any]:
 
 
 def _targets(tmp: str, quick: bool) -> dict:
-    """Issue 17's study targets: the 20 000-scene ratio, the 1e5 run, the 1e6 estimate."""
+    """Issue 17's study targets: the 20 000-scene ratio, the 1e5 and 1e6 runs."""
     from ..study import load_study
-    n_twenty, n_big = (TWENTY // 5, BIG // 5) if quick else (TWENTY, BIG)
+    n_twenty, n_big, n_million = ((TWENTY // 5, BIG // 5, MILLION // 10) if quick
+                                  else (TWENTY, BIG, MILLION))
     loop = serial_loop(load_study(_study_file(tmp, 3, LOOP_SCENES // (4 if quick else 1),
                                               warm=False)))
-    t_twenty, (r_twenty, _) = _fresh_run(tmp, n_twenty)
     loop_s = n_twenty / loop['scenes_per_s']
-    out = {'twenty': {'scenes': n_twenty, 'seconds': t_twenty, 'loop_seconds': loop_s,
-                      'loop_scenes': loop['scenes'], 'ratio': t_twenty / loop_s,
-                      'rows_ok': r_twenty.rows_ok,
-                      'target': TARGET_TWENTY_RATIO if n_twenty == TWENTY else None}}
-    print(f'study of {n_twenty} scenes (N = 3, 2 workers): {t_twenty:.1f} s, '
-          f'{t_twenty / loop_s:.2f}x the loop', file=sys.stderr)
-    t_big, (r, mb) = _fresh_run(tmp, n_big)
-    marginal = max(t_big - t_twenty, 0.0) / (n_big - n_twenty)     # s per scene
-    million = t_big + (MILLION - n_big) * marginal
-    out['big'] = {'scenes': n_big, 'seconds': t_big, 'rows_ok': r.rows_ok, 'chunks': r.chunks,
-                  'chunk_size': r.chunk_size, 'parquet_mb': mb,
-                  'target_s': TARGET_BIG_S if n_big == BIG else None,
-                  'marginal_s_per_scene': marginal, 'million_s': million,
-                  'million_target_s': TARGET_MILLION_S if n_big == BIG else None}
-    print(f'study of {n_big} scenes (N = 3, 2 workers): {t_big:.1f} s; 1e6 scenes: '
-          f'~{million:.0f} s', file=sys.stderr)
+    out = {}
+    for name, workers in (('twenty', 2), ('twenty_default', None)):
+        t, (r, _) = _fresh_run(tmp, n_twenty, workers)
+        out[name] = {'scenes': n_twenty, 'seconds': t, 'loop_seconds': loop_s,
+                     'loop_scenes': loop['scenes'], 'ratio': t / loop_s, 'rows_ok': r.rows_ok,
+                     'workers': r.workers,
+                     'target': TARGET_TWENTY_RATIO if n_twenty == TWENTY else None}
+        print(f'study of {n_twenty} scenes (N = 3, workers {r.workers}): {t:.2f} s, '
+              f'{t / loop_s:.3f}x the loop', file=sys.stderr)
+    for name, scenes, target in (('big', n_big, TARGET_BIG_S), ('million', n_million,
+                                                                TARGET_MILLION_S)):
+        t, (r, mb) = _fresh_run(tmp, scenes)
+        out[name] = {'scenes': scenes, 'seconds': t, 'rows_ok': r.rows_ok, 'chunks': r.chunks,
+                     'chunk_size': r.chunk_size, 'parquet_mb': mb, 'workers': r.workers,
+                     'target_s': target if not quick else None}
+        print(f'study of {scenes} scenes (N = 3, 2 workers): {t:.1f} s', file=sys.stderr)
     return out
 
 
@@ -192,7 +198,8 @@ def _verdict(value: float, target: float | None, unit: str = '') -> str:
     return f" (target <= {target:g}{unit}: {'met' if value <= target else 'NOT met'})"
 
 
-COLUMNS = ('serial loop', 'chunks, cold starts', 'chunks, warm starts', '1 worker', '2 workers')
+COLUMNS = ('serial loop', 'chunks, cold starts', 'chunks, one by one', 'chunks, warm starts',
+           '1 worker', '2 workers')
 
 
 def markdown(report: dict) -> str:
@@ -201,8 +208,10 @@ def markdown(report: dict) -> str:
              'Scenes per second (reference state + one command per scene) of a '
              'fabrication-tolerance Monte Carlo (per-taxel k_DE and l_DE0 normal, 5 % and 2 %) '
              'on `bench.core.scene_for(N)`; `dea_twin/bench/study.py` says what each column '
-             'runs. Worker columns: a LocalCluster already up and warm (its start-up in '
-             'brackets).', '',
+             'runs. "chunks, cold starts" is the default (the batched cold starts of '
+             '`dea_twin/model/batch.py`), "one by one" the same chunks with a Twin per scene '
+             '(the same rows to the bit). Worker columns: the default chunks on a LocalCluster '
+             'already up and warm (its start-up in brackets).', '',
              '| N | ' + ' | '.join(COLUMNS) + ' |', '|---|' + '---|' * len(COLUMNS)]
     for row in report['rows']:
         cells = []
@@ -216,38 +225,40 @@ def markdown(report: dict) -> str:
             cells.append(cell + ')')
         lines.append(f"| {row['taxels']} | " + ' | '.join(cells) + ' |')
     lines += ['', 'Per-scene cost of the chunks (cold starts, Parquet included) against the '
-              'serial loop (and against a loop that also computes the outputs the rows hold: '
-              'strokes, G, theta, capacitance, physical): ' + '; '.join(
-                  f"N = {row['taxels']}: {_ratio(row):.2f}x"
+              'serial loop: ' + '; '.join(
+                  f"N = {row['taxels']}: {_ratio(row):.3f}x"
                   + _verdict(_ratio(row), TARGET_PER_SCENE_RATIO, 'x')
-                  + (f" ({_ratio(row, 'serial loop, same outputs'):.2f}x)"
-                     if 'serial loop, same outputs' in row else '')
+                  + f" (one by one {_ratio(row, 'chunks, one by one'):.2f}x, and "
+                    f"{_ratio(row, 'chunks, one by one', 'serial loop, same outputs'):.2f}x "
+                    'a loop that also computes the outputs the rows hold: strokes, G, theta, '
+                    'capacitance, physical)'
                   for row in report['rows']) + '.']
-    tw = report.get('twenty')
-    if tw:
-        lines += ['', f"A {tw['scenes']}-scene N = 3 Monte Carlo study on 2 workers, cluster "
-                  f"start-up and close included: {tw['seconds']:.1f} s, "
-                  f"{tw['ratio']:.2f}x the serial loop's {tw['loop_seconds']:.1f} s (its rate "
-                  f"on {tw['loop_scenes']} scenes){_verdict(tw['ratio'], tw['target'], 'x')}."]
-    big = report.get('big')
-    if big:
-        lines += ['', f"A {big['scenes']}-scene N = 3 Monte Carlo study, 2 workers, cluster "
-                  f"start-up included: {big['seconds']:.1f} s"
-                  f"{_verdict(big['seconds'], big['target_s'], ' s')}; {big['rows_ok']} rows "
-                  f"ok, {big['chunks']} chunks of {big['chunk_size']}, "
-                  f"{big['parquet_mb']:.1f} MB of Parquet."]
-        if 'million_s' in big:
-            lines += ['', f"1e6 N = 3 scenes on 2 workers, estimated from the two runs above "
-                      f"(the {big['scenes']}-scene run plus {MILLION - big['scenes']} scenes "
-                      f"at their marginal {1e3 * big['marginal_s_per_scene']:.3f} ms each): "
-                      f"{big['million_s']:.0f} s"
-                      f"{_verdict(big['million_s'], big['million_target_s'], ' s')}."]
+    for key in ('twenty', 'twenty_default'):
+        tw = report.get(key)
+        if tw:
+            how = ('on 2 workers, cluster start-up and close included' if key == 'twenty'
+                   else 'as `dea-twin study` runs it by default: ' + (
+                       'in its own process, without a cluster (estimated below '
+                       'runner.IN_PROCESS_SECONDS)' if tw['workers'] is None
+                       else f"on {tw['workers']} workers"))
+            lines += ['', f"A {tw['scenes']}-scene N = 3 Monte Carlo study {how}: "
+                      f"{tw['seconds']:.2f} s, {tw['ratio']:.3f}x the serial loop's "
+                      f"{tw['loop_seconds']:.1f} s (its rate on {tw['loop_scenes']} scenes)"
+                      f"{_verdict(tw['ratio'], tw['target'], 'x')}."]
+    for key in ('big', 'million'):
+        big = report.get(key)
+        if big:
+            lines += ['', f"A {big['scenes']}-scene N = 3 Monte Carlo study, 2 workers, "
+                      f"cluster start-up included: {big['seconds']:.1f} s"
+                      f"{_verdict(big['seconds'], big['target_s'], ' s')}; {big['rows_ok']} "
+                      f"rows ok, {big['chunks']} chunks of {big['chunk_size']}, "
+                      f"{big['parquet_mb']:.1f} MB of Parquet."]
     return '\n'.join(lines) + '\n'
 
 
-def _ratio(row: dict, loop: str = 'serial loop') -> float:
+def _ratio(row: dict, chunks: str = 'chunks, cold starts', loop: str = 'serial loop') -> float:
     """Chunk cost per scene over the loop's (both cold starts, N = row's)."""
-    return row[loop]['scenes_per_s'] / row['chunks, cold starts']['scenes_per_s']
+    return row[loop]['scenes_per_s'] / row[chunks]['scenes_per_s']
 
 
 def main(argv: list[str] | None = None) -> int:

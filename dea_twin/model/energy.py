@@ -124,10 +124,8 @@ class SceneTerms:
         if t is None:
             s = geometry.scene
             t = _SCENE_TERMS[geometry] = cls(
-                k=np.column_stack([s.silicone_stiffness, s.de_stiffness, s.de_stiffness,
-                                   s.silicone_stiffness, s.bias_stiffness]),
-                l0=np.column_stack([s.silicone_length, s.de_length, s.de_length,
-                                    s.silicone_length, s.bias_free_length]),
+                k=element_table(s.silicone_stiffness, s.de_stiffness, s.bias_stiffness),
+                l0=element_table(s.silicone_length, s.de_length, s.bias_free_length),
                 k_frame=(np.concatenate([s.frame_stiffness, [0.0]])
                          if np.any(s.frame_stiffness > 0) else None),
                 frame_anchor=np.vstack([geometry.frame_anchor, [[0.0, 0.0]]]),
@@ -136,6 +134,12 @@ class SceneTerms:
 
 
 _SCENE_TERMS: 'weakref.WeakKeyDictionary[Geometry, SceneTerms]' = weakref.WeakKeyDictionary()
+
+
+def element_table(silicone: np.ndarray, de: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    """(..., N, 5) a per-element table (k or l0) of S_i1, DE_i1, DE_i2, S_i2, B_i from the
+    silicone, DE and bias values (..., N) (leading axes: a stack of scenes)."""
+    return np.stack([silicone, de, de, silicone, bias], axis=-1)
 
 
 def _gravity_gradient(geometry: Geometry) -> np.ndarray | None:

@@ -115,54 +115,19 @@ class Geometry:
     def __init__(self, scene: Scene):
         self.scene = scene
         self.layout = Layout.build(scene.n)
-        self.clamp_right = np.array([scene.total_length + scene.prestretch, 0.0])
-        self.q_flat = self._flat_prestretch()
+        self.clamp_right = clamp_right(scene.silicone_length, scene.de_length,
+                                       scene.spacer_radius, scene.prestretch)
+        self.q_flat = flat_prestretch(scene.silicone_length, scene.de_length,
+                                      scene.silicone_stiffness, scene.de_stiffness,
+                                      scene.spacer_radius, scene.prestretch)
         # Indices of G_1x, G_1y, G_2x, ... in q.
         self._g_index = (BLOCK * np.arange(scene.n)[:, None] + np.array([Q_GX, Q_GY])).reshape(-1)
-        pts = self.points(self.q_flat)
-        # Bias anchor H_i: below G_i of state (b) at depth w (MODEL.md 2, reading).
-        self.bias_anchor = np.column_stack([pts.G[:, 0], np.full(scene.n, -scene.bias_anchor_depth)])
-        # Frame anchor H_F,i: F_i of state (b), i < N.
-        self.frame_anchor = pts.F[:-1].copy()
-
-    def _flat_prestretch(self) -> np.ndarray:
-        """State (b): the 4N segments in series carry one tension T = d / sum(1/k_j).
-
-        Segment j then has length l_0,j + T / k_j, the membrane is straight (y = 0)
-        and every spacer is level (theta = 0).
-        """
-        s = self.scene
-        T = s.prestretch / np.sum(2.0 / s.silicone_stiffness + 2.0 / s.de_stiffness)
-        l_s = s.silicone_length + T / s.silicone_stiffness
-        l_de = s.de_length + T / s.de_stiffness
-        # x of B, C, G, D, E, F per taxel, chained left to right from A_1 = 0.
-        steps = np.column_stack([l_s, l_de, s.spacer_radius, s.spacer_radius, l_de, l_s])
-        x = np.cumsum(steps.reshape(-1)).reshape(s.n, 6)
-        blocks = np.zeros((s.n, BLOCK))
-        blocks[:, Q_BX] = x[:, 0]
-        blocks[:, Q_GX] = x[:, 2]
-        blocks[:, Q_EX] = x[:, 4]
-        blocks[:, Q_FX] = x[:, 5]
-        return blocks.reshape(-1)[:self.layout.size].copy()
+        self.bias_anchor, self.frame_anchor = anchors(self.q_flat, scene.bias_anchor_depth)
 
     def assembled(self) -> np.ndarray:
-        """The cold start's predictor: the array as assembled on stiff bias springs.
-
-        Each spacer stands level on its spring at the free length (G_iy = d_i0 - w),
-        the membrane laid over the spacers at their height (B_i, E_i at G_iy, an inner
-        junction F_i at the mean of its two neighbours), x as in state (b), the clamps
-        A_1 and F_N at 0. With k_B >> k_DE (nominal: 500x) the springs sit within
-        F / k_B of their free length in state (c), so Newton converges from here in a
-        few steps without meeting a compressed (laterally unstable) spring, where the
-        assembly path from (b) needs tens of trust-region steps (docs/HARD_CASES.md).
-        """
+        """The cold start's predictor (:func:`assembled`)."""
         s = self.scene
-        h = s.bias_free_length - s.bias_anchor_depth
-        q = self.q_flat.copy()
-        for off in (Q_BY, Q_GY, Q_EY):
-            q[off::BLOCK] = h
-        q[Q_FY::BLOCK] = 0.5 * (h[:-1] + h[1:])
-        return q
+        return assembled(self.q_flat, s.bias_free_length, s.bias_anchor_depth)
 
     def step(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """q + dq, with each spacer's move about its bias anchor taken along the arc.
@@ -195,24 +160,109 @@ class Geometry:
         return ext[self.layout.gather]
 
     def points(self, q: np.ndarray) -> Points:
-        """The named points of MODEL.md section 1 at configuration q."""
-        X = self.local(np.asarray(q, dtype=float))
-        # Each point's (x, y) are neighbouring local slots: slices, not copies.
-        G = X[:, GX:GY + 1]
-        th = X[:, TH]
-        rc = np.empty_like(G)
-        np.multiply(self.scene.spacer_radius, np.cos(th), out=rc[:, 0])
-        np.multiply(self.scene.spacer_radius, np.sin(th), out=rc[:, 1])
-        return Points(A=X[:, AX:AY + 1], B=X[:, BX:BY + 1], C=G - rc, D=G + rc,
-                      E=X[:, EX:EY + 1], F=X[:, FX:FY + 1], G=G, theta=th)
+        """The named points of MODEL.md section 1 at configuration q (:func:`points`)."""
+        return points(self.layout, q, self.scene.spacer_radius, self.clamp_right)
 
     def de_lengths(self, q: np.ndarray, points: Points | None = None) -> np.ndarray:
         """(N, 2) DE segment lengths l_DE,i1 = |C_i - B_i|, l_DE,i2 = |E_i - D_i| [m].
 
         points: ``self.points(q)`` when the caller has it already (not recomputed)."""
-        p = self.points(q) if points is None else points
-        out = np.empty((len(p.G), 2))
-        for j, (tail, head) in enumerate(((p.B, p.C), (p.D, p.E))):
-            u = head - tail
-            np.hypot(u[:, 0], u[:, 1], out=out[:, j])
-        return out
+        return de_lengths(self.points(q) if points is None else points)
+
+
+# The formulas of a Geometry as functions of the scene's arrays, so that they also take
+# a stack of scenes of one size: every argument may carry leading axes (...), one set of
+# values per scene (a study's batch of cold starts: dea_twin/study/batch.py). Without
+# them they are the Geometry's own, to the bit.
+
+def clamp_right(silicone_length: np.ndarray, de_length: np.ndarray,
+                spacer_radius: np.ndarray, prestretch) -> np.ndarray:
+    """F_N = (L + d, 0) (..., 2) [m], the right clamp: L = sum_i (2 l_S0,i + 2 l_DE0,i +
+    2 r_i) (Scene.total_length) of (..., N) arrays, d the prestretch (...)."""
+    L = np.sum(2 * silicone_length + 2 * de_length + 2 * spacer_radius, axis=-1)
+    x = L + prestretch
+    return np.stack([x, np.zeros_like(x)], axis=-1)
+
+
+def flat_prestretch(silicone_length: np.ndarray, de_length: np.ndarray,
+                    silicone_stiffness: np.ndarray, de_stiffness: np.ndarray,
+                    spacer_radius: np.ndarray, prestretch) -> np.ndarray:
+    """State (b), q (..., 9N - 2): the 4N segments in series carry one tension
+    T = d / sum(1/k_j).
+
+    Segment j then has length l_0,j + T / k_j, the membrane is straight (y = 0) and
+    every spacer is level (theta = 0). Arguments (..., N), the prestretch d (...).
+    """
+    T = np.asarray(prestretch, dtype=float)[..., None] / np.sum(
+        2.0 / silicone_stiffness + 2.0 / de_stiffness, axis=-1, keepdims=True)
+    l_s = silicone_length + T / silicone_stiffness
+    l_de = de_length + T / de_stiffness
+    r = np.broadcast_to(spacer_radius, l_s.shape)
+    # x of B, C, G, D, E, F per taxel, chained left to right from A_1 = 0.
+    steps = np.stack([l_s, l_de, r, r, l_de, l_s], axis=-1)            # (..., N, 6)
+    lead, N = steps.shape[:-2], steps.shape[-2]
+    x = np.cumsum(steps.reshape(lead + (6 * N,)), axis=-1).reshape(steps.shape)
+    blocks = np.zeros(lead + (N, BLOCK))
+    blocks[..., Q_BX] = x[..., 0]
+    blocks[..., Q_GX] = x[..., 2]
+    blocks[..., Q_EX] = x[..., 4]
+    blocks[..., Q_FX] = x[..., 5]
+    return blocks.reshape(lead + (N * BLOCK,))[..., :n_coordinates(N)].copy()
+
+
+def anchors(q_flat: np.ndarray, bias_anchor_depth) -> tuple[np.ndarray, np.ndarray]:
+    """(the bias anchors H_i (..., N, 2), the frame anchors H_F,i (..., N - 1, 2)) [m] of
+    state (b) q_flat (..., n): H_i below G_i at depth w (MODEL.md 2, reading), H_F,i =
+    F_i, i < N."""
+    gx = q_flat[..., Q_GX::BLOCK]
+    depth = np.asarray(bias_anchor_depth, dtype=float)[..., None]
+    H = np.stack([gx, np.broadcast_to(-depth, gx.shape)], axis=-1)
+    HF = np.stack([q_flat[..., Q_FX::BLOCK], q_flat[..., Q_FY::BLOCK]], axis=-1)
+    return H, HF
+
+
+def assembled(q_flat: np.ndarray, bias_free_length: np.ndarray, bias_anchor_depth) -> np.ndarray:
+    """The cold start's predictor (..., n): the array as assembled on stiff bias springs.
+
+    Each spacer stands level on its spring at the free length (G_iy = d_i0 - w), the
+    membrane laid over the spacers at their height (B_i, E_i at G_iy, an inner junction
+    F_i at the mean of its two neighbours), x as in state (b) q_flat, the clamps A_1 and
+    F_N at 0. With k_B >> k_DE (nominal: 500x) the springs sit within F / k_B of their
+    free length in state (c), so Newton converges from here in a few steps without
+    meeting a compressed (laterally unstable) spring, where the assembly path from (b)
+    needs tens of trust-region steps (docs/HARD_CASES.md).
+    """
+    h = bias_free_length - np.asarray(bias_anchor_depth, dtype=float)[..., None]
+    q = q_flat.copy()
+    for off in (Q_BY, Q_GY, Q_EY):
+        q[..., off::BLOCK] = h
+    q[..., Q_FY::BLOCK] = 0.5 * (h[..., :-1] + h[..., 1:])
+    return q
+
+
+def points(layout: Layout, q: np.ndarray, spacer_radius: np.ndarray,
+           clamp: np.ndarray) -> Points:
+    """The named points of MODEL.md section 1 at q (..., n): each (..., N, 2), theta
+    (..., N); spacer_radius r_i (..., N) [m], clamp the right clamp F_N (..., 2)."""
+    q = np.asarray(q, dtype=float)
+    lead = q.shape[:-1]
+    ext = np.concatenate([q, np.zeros(lead + (2,)), np.broadcast_to(clamp, lead + (2,))],
+                         axis=-1)
+    X = ext[..., layout.gather]                                          # (..., N, 11)
+    # Each point's (x, y) are neighbouring local slots: slices, not copies.
+    G = X[..., GX:GY + 1]
+    th = X[..., TH]
+    rc = np.empty_like(G)
+    np.multiply(spacer_radius, np.cos(th), out=rc[..., 0])
+    np.multiply(spacer_radius, np.sin(th), out=rc[..., 1])
+    return Points(A=X[..., AX:AY + 1], B=X[..., BX:BY + 1], C=G - rc, D=G + rc,
+                  E=X[..., EX:EY + 1], F=X[..., FX:FY + 1], G=G, theta=th)
+
+
+def de_lengths(p: Points) -> np.ndarray:
+    """(..., N, 2) DE segment lengths l_DE,i1 = |C_i - B_i|, l_DE,i2 = |E_i - D_i| [m]."""
+    out = np.empty(p.G.shape)
+    for j, (tail, head) in enumerate(((p.B, p.C), (p.D, p.E))):
+        u = head - tail
+        np.hypot(u[..., 0], u[..., 1], out=out[..., j])
+    return out

@@ -153,9 +153,8 @@ class Packed:
         # them (a strided column of a table, or a read-only array, is a type of its own
         # to numba: one more specialisation of the energy kernel each, ~10 s of compiling).
         kF = energy.k_frame if self.has_frame else np.zeros(N)
-        self.T = np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in (
-            energy.l0, energy.r, geo.bias_anchor, kF, energy.frame_anchor, energy.locking,
-            [self.law])])
+        self.T = pack_taxels(energy.l0, energy.r, geo.bias_anchor, kF, energy.frame_anchor,
+                             energy.locking, self.law)
         self.l0, self.r, self.H, self.kF, self.HF, self.lock = getattr(_blocks, "py_func", _blocks)(self.T, N)
         self.gg = (np.array(energy.gravity_gradient, dtype=float) if self.has_gravity
                    else np.zeros(energy.n))
@@ -163,6 +162,21 @@ class Packed:
         s = geo.scene        # eps / (z0 A0) (N,) [F/m^4]: the capacitance's scale (laws.py)
         self.cap = capacitance_scale(s.spacer_radius, s.de_length, s.de_thickness,
                                      EPS0 * s.relative_permittivity)
+
+
+def pack_taxels(l0: np.ndarray, r: np.ndarray, H: np.ndarray, kF: np.ndarray, HF: np.ndarray,
+                lock: np.ndarray, law: int) -> np.ndarray:
+    """Packed.T (..., T_PER_TAXEL N + T_TAIL): l0 (..., N, 5), r (..., N), H (..., N, 2),
+    kF (..., N), HF (..., N, 2), lock (..., 4) and the law's code, flat (leading axes: a
+    stack of scenes; an argument without them is shared by all)."""
+    l0 = np.asarray(l0, dtype=float)
+    lead, N = l0.shape[:-2], l0.shape[-2]
+
+    def flat(a, tail: tuple) -> np.ndarray:
+        return np.broadcast_to(np.asarray(a, dtype=float), lead + tail).reshape(lead + (-1,))
+
+    return np.concatenate([flat(l0, (N, 5)), flat(r, (N,)), flat(H, (N, 2)), flat(kF, (N,)),
+                           flat(HF, (N, 2)), flat(lock, (4,)), flat(law, (1,))], axis=-1)
 
 
 @jit_inline
@@ -208,13 +222,25 @@ def newton_solve(energy, q0: np.ndarray, s: np.ndarray, e_ref: float, norm_scale
     z = q / s, V / e_ref.
     """
     p = packed(energy)
-    q0 = np.asarray(q0, dtype=float)
-    q = np.empty(p.n)                          # the answer: the caller keeps it
-    HzT = np.empty((p.n, BANDWIDTH + 1))       # kept too (SolveResult.hessian)
-    work, out = _work(p.n)
-    status = _newton_short(q0, q, _k(energy), p.T, maxwell_weights(energy), s, p.gg, p.clamp,
-                           pins, e_ref, norm_scale, tol, max_iter, max_step, p.has_frame,
-                           p.has_gravity, work, HzT)
+    return newton_solve_packed(p.T, _k(energy), maxwell_weights(energy), s, p.gg, p.clamp,
+                               p.has_frame, p.has_gravity, np.asarray(q0, dtype=float), e_ref,
+                               norm_scale, tol, max_iter, max_step, pins)
+
+
+def newton_solve_packed(T: np.ndarray, k: np.ndarray, mw: np.ndarray, s: np.ndarray,
+                        gg: np.ndarray, clamp: np.ndarray, has_frame: bool, has_gravity: bool,
+                        q0: np.ndarray, e_ref: float, norm_scale: float, tol: float,
+                        max_iter: int, max_step: float, pins: np.ndarray = NO_PINS):
+    """:func:`newton_solve` of an energy given by its packed constants: T (Packed.T), k
+    (N, 5), the Maxwell weights mw (:func:`maxwell_weights`), s and gg (n,), clamp (2,)
+    and the flags, each C-contiguous float64 and writeable (one row of a stack of
+    scenes is: a batch of cold starts, dea_twin/model/batch.py). The same tuple."""
+    n = q0.shape[0]
+    q = np.empty(n)                            # the answer: the caller keeps it
+    HzT = np.empty((n, BANDWIDTH + 1))         # kept too (SolveResult.hessian)
+    work, out = _work(n)
+    status = _newton_short(q0, q, k, T, mw, s, gg, clamp, pins, e_ref, norm_scale, tol,
+                           max_iter, max_step, has_frame, has_gravity, work, HzT)
     return _newton_answer(status, q, HzT, out)
 
 
@@ -226,9 +252,24 @@ def command_constants(template, s: np.ndarray, e_ref: float, norm_scale: float,
     table (N, 5), then s (n,), the gravity gradient (n,), the right clamp (2,), and drop,
     e_ref, norm_scale, has_frame, has_gravity (1 or 0). Build it once per scene."""
     p = template.packed()
-    return np.concatenate((p.T, np.ascontiguousarray(template.k, dtype=float).ravel(),
-                           s, p.gg, p.clamp, [drop, e_ref, norm_scale, float(p.has_frame),
-                                              float(p.has_gravity)]))
+    return pack_command(p.T, template.k, s, p.gg, p.clamp, drop, e_ref, norm_scale,
+                        p.has_frame, p.has_gravity)
+
+
+def pack_command(T: np.ndarray, k: np.ndarray, s: np.ndarray, gg: np.ndarray,
+                 clamp: np.ndarray, drop, e_ref, norm_scale, has_frame: bool,
+                 has_gravity: bool) -> np.ndarray:
+    """The array of :func:`command_constants` from its parts: T (..., T_PER_TAXEL N +
+    T_TAIL), k (..., N, 5), s and gg (..., n), clamp (..., 2), drop, e_ref and norm_scale
+    (...) (leading axes: a stack of scenes; an argument without them is shared)."""
+    T = np.asarray(T, dtype=float)
+    lead = T.shape[:-1]
+    k = np.asarray(k, dtype=float)
+    tail = np.stack(np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (
+        drop, e_ref, norm_scale, float(has_frame), float(has_gravity)))), axis=-1)
+    parts = (T, k.reshape(k.shape[:-2] + (-1,)), s, gg, clamp, tail)
+    return np.concatenate([np.broadcast_to(np.asarray(a, dtype=float), lead + np.shape(a)[-1:])
+                           for a in parts], axis=-1)
 
 
 def newton_solve_command(constants: np.ndarray, activation: np.ndarray, q0: np.ndarray,

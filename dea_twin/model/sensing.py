@@ -21,7 +21,16 @@ def annulus_area(r: np.ndarray, l: np.ndarray) -> np.ndarray:
 
 def capacitance(scene: Scene, de_lengths: np.ndarray) -> np.ndarray:
     """(N,) capacitance [F] from the (N, 2) DE segment lengths [m]."""
-    l = 0.5 * (de_lengths[:, 0] + de_lengths[:, 1])
-    A = annulus_area(scene.spacer_radius, l)
-    A0 = annulus_area(scene.spacer_radius, scene.de_length)
-    return EPS0 * scene.relative_permittivity * A**2 / (scene.de_thickness * A0)
+    return capacitance_of(de_lengths, scene.spacer_radius, scene.de_length, scene.de_thickness,
+                          scene.relative_permittivity)
+
+
+def capacitance_of(de_lengths: np.ndarray, spacer_radius: np.ndarray, de_length: np.ndarray,
+                   de_thickness: np.ndarray, relative_permittivity) -> np.ndarray:
+    """(..., N) capacitance [F] from the DE segment lengths (..., N, 2) [m] and the scene's
+    r_i, l_DE0,i, z0_i (..., N) [m] and eps_r (...) (leading axes: a stack of scenes)."""
+    l = 0.5 * (de_lengths[..., 0] + de_lengths[..., 1])
+    A = annulus_area(spacer_radius, l)
+    A0 = annulus_area(spacer_radius, de_length)
+    eps = EPS0 * np.asarray(relative_permittivity, dtype=float)[..., None]
+    return eps * A**2 / (de_thickness * A0)

@@ -135,6 +135,23 @@ class SolveResult:
         return lowest_eigenvalue(self.hessian) * self.stiffness_scale
 
 
+def coordinate_scale(length, spacer_radius: np.ndarray) -> np.ndarray:
+    """s (..., 9N - 2) of z = q / s: L_ref [m] for positions, L_ref / r_i for the angles
+    (length (...), spacer_radius (..., N); leading axes: a stack of scenes)."""
+    r = np.asarray(spacer_radius, dtype=float)
+    L = np.asarray(length, dtype=float)[..., None]
+    s = np.empty(r.shape[:-1] + (9 * r.shape[-1] - 2,))
+    s[...] = L
+    s[..., Q_TH::BLOCK] = L / r
+    return s
+
+
+def energy_unit(stiffness: float, length: float) -> float:
+    """E_ref = k_ref L_ref^2 [J] (Python floats: a float's ** 2 is libm's pow, which can
+    differ from numpy's x * x in the last bit)."""
+    return stiffness * length**2
+
+
 class Scaling:
     """The diagonal change of variables z = q / s and the energy unit E_ref (see module doc)."""
 
@@ -142,11 +159,9 @@ class Scaling:
         scene = energy.geometry.scene
         self.length = float(np.mean(scene.de_length))            # L_ref [m]
         self.stiffness = float(np.mean(scene.de_stiffness))       # k_ref [N/m]
-        self.energy = self.stiffness * self.length**2             # E_ref [J]
+        self.energy = energy_unit(self.stiffness, self.length)    # E_ref [J]
+        self.s = s = coordinate_scale(self.length, scene.spacer_radius)
         n = energy.n
-        s = np.full(n, self.length)
-        s[Q_TH::BLOCK] = self.length / scene.spacer_radius
-        self.s = s
         # Trust-region norm: RMS over taxels, so a radius means one displacement for any N.
         self.norm_scale = 1.0 / np.sqrt(scene.n)
         # band_scale[u + i - j, j] = s_i s_j / E_ref, zero outside the matrix.

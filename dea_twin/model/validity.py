@@ -76,12 +76,19 @@ def _intersect(p1, p2, p3, p4) -> np.ndarray:
     return (d1 * d2 <= 0) & (d3 * d4 <= 0) & ~((d1 == 0) & (d2 == 0) & (d3 == 0) & (d4 == 0))
 
 
+def graph_over_x(p: Points) -> np.ndarray:
+    """(...) True where the membrane polyline's x increases along it (points with leading
+    axes: a stack of states): a graph over x, which cannot cross itself."""
+    x = np.stack([p.A[..., 0], p.B[..., 0], p.C[..., 0], p.D[..., 0], p.E[..., 0]], axis=-1)
+    x = np.concatenate([x.reshape(x.shape[:-2] + (-1,)), p.F[..., -1:, 0]], axis=-1)
+    return np.all(np.diff(x, axis=-1) > 0, axis=-1)
+
+
 def crossings(p: Points, limit: int = MAX_REPORTED) -> list[tuple[int, int]]:
     """Pairs (j, k), j < k - 1, of membrane segments (indices along the polyline) that cross."""
-    tail, head = _segments(p)
-    x = np.concatenate([tail[:, 0], head[-1:, 0]])
-    if np.all(np.diff(x) > 0):
+    if graph_over_x(p):
         return []              # a graph over x: no crossing
+    tail, head = _segments(p)
     lo = np.minimum(tail[:, 0], head[:, 0])
     hi = np.maximum(tail[:, 0], head[:, 0])
     order = np.argsort(lo, kind='stable')
@@ -111,10 +118,43 @@ def _segment_name(j: int) -> str:
 
 
 def segment_lengths(points: Points) -> np.ndarray:
-    """(N, 4) lengths [m] of S_i1 (A-B), DE_i1 (B-C), DE_i2 (D-E), S_i2 (E-F)."""
+    """(..., N, 4) lengths [m] of S_i1 (A-B), DE_i1 (B-C), DE_i2 (D-E), S_i2 (E-F)."""
     p = points
-    return np.column_stack([np.hypot(*(b - a).T) for a, b in
-                            ((p.A, p.B), (p.B, p.C), (p.D, p.E), (p.E, p.F))])
+    return np.stack([np.hypot((b - a)[..., 0], (b - a)[..., 1]) for a, b in
+                     ((p.A, p.B), (p.B, p.C), (p.D, p.E), (p.E, p.F))], axis=-1)
+
+
+class Rules(NamedTuple):
+    """The per-taxel rules of a state (leading axes: a stack of states), each (..., N)
+    True where broken, and what they were judged on. The crossing rule is
+    :func:`crossings`, the breakdown rule is in :func:`check`."""
+
+    below: np.ndarray          # G_iy < 0
+    turned: np.ndarray         # (G_i - H_i)_y < 0
+    spun: np.ndarray           # |theta_i| > pi / 2, wrapped
+    torn: np.ndarray           # some l / l_0 > max_stretch
+    theta: np.ndarray          # (..., N) wrapped to (-pi, pi] [rad]
+    spring: np.ndarray         # (..., N, 2) G_i - H_i [m]
+    lengths: np.ndarray        # (..., N, 4) membrane segment lengths [m] (segment_lengths)
+    stretch: np.ndarray        # (..., N, 4) l / l_0
+
+    def any(self) -> np.ndarray:
+        """(...) some taxel breaks one of these rules."""
+        return np.any(self.below | self.turned | self.spun | self.torn, axis=-1)
+
+
+def rules(points: Points, bias_anchor: np.ndarray, silicone_length: np.ndarray,
+          de_length: np.ndarray, max_stretch) -> Rules:
+    """:class:`Rules` of the state at ``points`` (each (..., N, 2)): bias_anchor H_i
+    (..., N, 2) [m], the rest lengths l_S0,i and l_DE0,i (..., N) [m], max_stretch (...)."""
+    q_theta = wrap_angle(points.theta)
+    u = points.G - bias_anchor
+    lengths = segment_lengths(points)
+    stretch = lengths / np.stack([silicone_length, de_length, de_length, silicone_length],
+                                 axis=-1)
+    torn = np.any(stretch > np.asarray(max_stretch, dtype=float)[..., None, None], axis=-1)
+    return Rules(points.G[..., 1] < 0, u[..., 1] < 0, np.abs(q_theta) > np.pi / 2, torn,
+                 q_theta, u, lengths, stretch)
 
 
 def check(scene: Scene, points: Points, bias_anchor: np.ndarray,
@@ -124,7 +164,8 @@ def check(scene: Scene, points: Points, bias_anchor: np.ndarray,
     points: the state's named points; bias_anchor: (N, 2) H_i [m]; voltage: (N,) the DE
     voltages v_i [V] (None: no voltage, nothing to break down).
     """
-    q_theta = wrap_angle(points.theta)
+    r = rules(points, bias_anchor, scene.silicone_length, scene.de_length, scene.max_stretch)
+    q_theta, u, lengths, stretch = r.theta, r.spring, r.lengths, r.stretch
     out: list[str] = []
 
     def report(rule: str, idx: np.ndarray, text) -> None:
@@ -134,25 +175,20 @@ def check(scene: Scene, points: Points, bias_anchor: np.ndarray,
             out.append(f'{rule}: {len(idx) - MAX_REPORTED} more taxels')
 
     G = points.G
-    below = np.flatnonzero(G[:, 1] < 0)
+    below = np.flatnonzero(r.below)
     report('below the plane', below,
            lambda i: f'taxel {i + 1}: spacer centre {-G[i, 1] * 1e3:.4g} mm below the '
                      f'membrane plane')
-    u = G - bias_anchor
-    turned = np.flatnonzero(u[:, 1] < 0)
+    turned = np.flatnonzero(r.turned)
     report('spring turned over', turned,
            lambda i: f'taxel {i + 1}: bias spring turned '
                      f'{np.degrees(np.arctan2(abs(u[i, 0]), u[i, 1])):.1f} deg from its '
                      f"anchor's vertical (more than 90)")
-    spun = np.flatnonzero(np.abs(q_theta) > np.pi / 2)
+    spun = np.flatnonzero(r.spun)
     report('spacer turned', spun,
            lambda i: f'taxel {i + 1}: spacer turned {np.degrees(q_theta[i]):.1f} deg '
                      f'(more than a quarter turn)')
-    l0 = np.column_stack([scene.silicone_length, scene.de_length, scene.de_length,
-                          scene.silicone_length])
-    lengths = segment_lengths(points)
-    stretch = lengths / l0
-    torn = np.flatnonzero(np.any(stretch > scene.max_stretch, axis=1))
+    torn = np.flatnonzero(r.torn)
     names = [_SEGMENT_NAMES[j] for j in (0, 1, 3, 4)]
     report('torn', torn,
            lambda i: (lambda j: f'taxel {i + 1}: {names[j]} stretched {stretch[i, j]:.3g}x '

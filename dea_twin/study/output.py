@@ -119,27 +119,40 @@ class ChunkRows:
         """One row. ``state``: the dea_twin.State solved (None when none was, e.g. the
         reference failed); ``stats``: a SolveResult-like object with ``iterations`` and
         ``residual`` for a failed reference; ``message``: why there is no state."""
+        src = state if state is not None else stats
+        its, res = (None, np.nan) if src is None else (int(src.iterations), float(src.residual))
+        if state is None or not state.ok:
+            self.put(scene, values, command, its, res,
+                     message=message if state is None else str(state.message))
+            return
+        physical = bool(state.physical) if 'physical' in self.layout.outputs else None
+        self.put(scene, values, command, its, res, physical=physical,
+                 outputs={o: getattr(state, o) for o in self.arrays})
+
+    def put(self, scene: int, values: dict[str, Any], command: int, iterations: int | None,
+            residual: float, *, message: str | None = None, physical: bool | None = None,
+            outputs: dict[str, np.ndarray] | None = None) -> None:
+        """One row from its values: ``outputs`` (a verified state's: stroke, theta,
+        capacitance (N,), G (N, 2), those of the layout) makes it ``ok``, with
+        ``physical`` (None unless asked for); without them ``message`` says why not."""
         k = self.k
         self.k += 1
         self.scene[k], self.command[k] = scene, command
         for key, lst in self.variables.items():
             lst.append(values[key])
-        src = state if state is not None else stats
-        if src is not None:
-            self.iterations[k] = int(src.iterations)
-            self.residual[k] = float(src.residual)
-        if state is None or not state.ok:
-            self.message[k] = message if state is None else str(state.message)
+        self.iterations[k] = iterations
+        self.residual[k] = residual
+        if outputs is None:
+            self.message[k] = message
             return
         self.ok[k] = True
-        if 'physical' in self.layout.outputs:           # the validity check costs a little
-            self.physical[k] = bool(state.physical)
+        self.physical[k] = physical
         for o, arr in self.arrays.items():
             if o == 'G':
-                g = np.asarray(state.G)
+                g = np.asarray(outputs['G'])
                 arr[k] = np.concatenate([g[:, 0], g[:, 1]])
             else:
-                arr[k] = np.asarray(getattr(state, o))
+                arr[k] = np.asarray(outputs[o])
 
     def table(self):
         """The pyarrow Table of the rows, sorted by (scene, command)."""

@@ -4,10 +4,15 @@ A chunk is solved by :func:`solve_chunk` alone (a pure function of its
 :class:`ChunkTask`). Every scene is a cold start (``Twin(scene)``, the assembly path of
 MODEL.md Fig. 2) by default: measured (docs/BENCHMARKS.md, "Study throughput"), the cold
 start from the assembled predictor is cheaper than following the neighbour, N = 3 and
-N = 100 alike. With ``warm_start: true`` each scene after the first follows its
-neighbour by ``Twin.reconfigure``, a warm start from the neighbour's reference (a
-parameter change followed continuously, as on hardware: the choice for scenes with
-more than one stable state, where the path decides the branch). Then the commands are applied in the study file's order, each warm-started
+N = 100 alike. The cold starts of a chunk go through :mod:`dea_twin.model.batch` where
+it applies (the scenes differ only in its BATCH_KEYS, on a base scene its fast path
+covers): every scene's constants built at once, one to three compiled calls per
+scene, the rows to the bit those of a Twin per scene; a scene that leaves the fast
+path is then solved by a Twin of its own. With ``warm_start: true`` each scene after
+the first follows its neighbour by ``Twin.reconfigure``, a warm start from the
+neighbour's reference (a parameter change followed continuously, as on hardware: the
+choice for scenes with more than one stable state, where the path decides the
+branch). Then the commands are applied in the study file's order, each warm-started
 from the last (as on hardware), and the twin returns to the zero command before it
 moves on. A reconfigure that fails falls back to a cold start; a scene whose
 reference cannot be solved, or a command that is refused or not verified, is a row
@@ -30,6 +35,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..model import batch
+from ..model.command import Command
 from ..model.errors import CommandError, DeaTwinError, EquilibriumError, SceneError
 from ..model.scene import Scene
 from ..model.text import one_line
@@ -48,6 +55,7 @@ CONNECT_TIMEOUT = 10.0         # s to reach a --scheduler before giving up (one 
 # of dea_twin 1.1 s, close 0.5 s), more than such a study takes on its own.
 IN_PROCESS_SECONDS = 3.0
 PER_SCENE_S, PER_TAXEL_S = 0.47e-3, 0.032e-3
+BATCH_SCENE_S, BATCH_TAXEL_S = 25e-6, 10e-6
 # Part files per results directory, at most: a chunk size of 1 on a 1e6-scene study
 # would write a million files (and a task each, ~1 ms of scheduler time apiece).
 MAX_CHUNKS = 100_000
@@ -68,6 +76,7 @@ class ChunkTask:
     scenes: np.ndarray
     values: Mapping[str, np.ndarray]
     unit: np.ndarray | None = None     # (m, d) coordinates of the scenes, for a warm tour
+    batched: bool = True               # cold starts through dea_twin.model.batch where it applies
 
 
 @dataclass(frozen=True)
@@ -118,7 +127,8 @@ def solve_chunk(task: ChunkTask):
     rows = output.ChunkRows(layout, len(task.scenes))
     zero = [0.0] * layout.n
     warm: Twin | None = None
-    walk = tour(task.unit) if task.unit is not None else range(len(task.scenes))
+    walk = (tour(task.unit) if task.unit is not None
+            else _batched(task, base, rows) if task.batched else range(len(task.scenes)))
     for step, j in enumerate(walk):
         s = task.scenes[j]
         row = {k: v[j] for k, v in task.values.items()}
@@ -139,6 +149,32 @@ def solve_chunk(task: ChunkTask):
     return rows.table()
 
 
+def _batched(task: ChunkTask, base: Scene, rows: output.ChunkRows) -> list[int]:
+    """The rows of a chunk of cold starts that :func:`dea_twin.model.batch.cold_starts`
+    answers, put in ``rows``; returns the scenes (positions in the chunk) left to solve
+    one by one (every one when the batch does not apply: another key varies, a feature
+    the batch leaves out, a command the base scene refuses, values that are not numbers)."""
+    layout = task.layout
+    every = list(range(len(task.scenes)))
+    if not every or batch.unsupported(base, [v.key for v in layout.variables]):
+        return every
+    try:
+        commands = [Command.of(base, **c.kwargs(), static=True) for c in layout.commands]
+        values = {k: np.asarray(v, dtype=float) for k, v in task.values.items()}
+    except (CommandError, TypeError, ValueError):
+        return every
+    found = batch.cold_starts(base, values, commands)
+    physical = 'physical' in layout.outputs
+    for j in np.flatnonzero(found.solved):
+        row = {k: v[j] for k, v in task.values.items()}
+        for c, out in enumerate(found.outputs):
+            rows.put(int(task.scenes[j]), row, c, int(out.iterations[j]),
+                     float(out.residual[j]),
+                     physical=bool(out.physical[j]) if physical else None,
+                     outputs={o: getattr(out, o)[j] for o in rows.arrays})
+    return [int(j) for j in np.flatnonzero(~found.solved)]
+
+
 @dataclass(frozen=True)
 class Plan:
     """A study cut into chunks: samples, chunk size and each chunk's scenes (solve order)."""
@@ -147,18 +183,21 @@ class Plan:
     samples: Samples
     chunk_size: int
     chunks: tuple[np.ndarray, ...]
+    batched: bool = True
 
     def task(self, index: int) -> ChunkTask:
         scenes = self.chunks[index]
         return ChunkTask(index=index, scene_params=self.study.scene_params,
                          layout=output.Layout.of(self.study), scenes=scenes,
                          values={k: v[scenes] for k, v in self.samples.values.items()},
-                         unit=self.samples.unit[scenes] if self.study.warm_start else None)
+                         unit=self.samples.unit[scenes] if self.study.warm_start else None,
+                         batched=self.batched)
 
 
-def plan(study: Study, chunk_size: int | None = None) -> Plan:
+def plan(study: Study, chunk_size: int | None = None, batched: bool = True) -> Plan:
     """Draw the scenes and cut them into chunks (StudyError on a bad draw, or on more
-    than MAX_CHUNKS chunks)."""
+    than MAX_CHUNKS chunks). batched False: every cold start one by one (a Twin per
+    scene; the same rows, slower: for the benchmark's comparison)."""
     k = chunk_size or study.chunk_size or default_chunk_size(study)
     if k < 1:
         raise StudyError(f'chunk size {k} must be >= 1')
@@ -168,7 +207,7 @@ def plan(study: Study, chunk_size: int | None = None) -> Plan:
                          f'than {MAX_CHUNKS} part files; use a chunk size of at least '
                          f'{-(-study.scenes // MAX_CHUNKS)}')
     samples = draw(study)
-    return Plan(study, samples, k, make_chunks(samples, k))
+    return Plan(study, samples, k, make_chunks(samples, k), batched)
 
 
 def local_cluster(workers: int):
@@ -187,7 +226,7 @@ def local_cluster(workers: int):
 def run_study(study: Study, directory: str, *, workers: int | None = None,
               scheduler: str | None = None, client=None, chunk_size: int | None = None,
               progress: bool = True, max_chunks: int | None = None,
-              retries: int = RETRIES) -> RunReport:
+              retries: int = RETRIES, batched: bool = True) -> RunReport:
     """Run a study into ``directory`` (resumable); returns a :class:`RunReport`.
 
     workers: LocalCluster size (default: one per core, or this process alone when the
@@ -199,11 +238,13 @@ def run_study(study: Study, directory: str, *, workers: int | None = None,
     earlier run's in ``directory``, else ``default_chunk_size``). max_chunks: compute at
     most this many chunks, then stop (resumable). A chunk that still fails after
     ``retries`` (or whose workers keep dying) raises StudyError; the parts written stay.
+    batched: cold starts through :mod:`dea_twin.model.batch` where it applies (False:
+    one Twin per scene; the same rows).
     """
     t0 = time.perf_counter()
     if chunk_size is None and study.chunk_size is None:
         chunk_size = output.written_chunk_size(directory, study)   # resume as cut before
-    p = plan(study, chunk_size)
+    p = plan(study, chunk_size, batched)
     meta = output.study_metadata(study, p.chunk_size, len(p.chunks))
     done, bad = output.prepare(directory, study, p.chunk_size, p.chunks)
     pending = [i for i in range(len(p.chunks)) if i not in done]
@@ -211,7 +252,8 @@ def run_study(study: Study, directory: str, *, workers: int | None = None,
     if stopped:
         pending = pending[:max_chunks]
     bar = _progress(progress, sum(len(p.chunks[i]) for i in pending), study)
-    small = serial_seconds(sum(len(p.chunks[i]) for i in pending), study.n) <= IN_PROCESS_SECONDS
+    small = serial_seconds(sum(len(p.chunks[i]) for i in pending), study.n,
+                           batched and takes_batch(study)) <= IN_PROCESS_SECONDS
     local = scheduler is None and client is None and (workers == 0 or workers is None and small)
     computed: list[int] = []
     n_workers = None
@@ -236,11 +278,22 @@ def run_study(study: Study, directory: str, *, workers: int | None = None,
                               if stopped else ''), recomputed=bad)
 
 
-def serial_seconds(scenes: int, n: int) -> float:
-    """Rough time [s] of ``scenes`` cold-start scenes of N = n taxels in one process
-    (PER_SCENE_S + n PER_TAXEL_S each: the chunk rates of docs/BENCHMARKS.md,
-    0.57 ms per scene at N = 3 and 3.7 ms at N = 100, fitted by a line)."""
+def serial_seconds(scenes: int, n: int, batched: bool = False) -> float:
+    """Rough time [s] of ``scenes`` cold-start scenes of N = n taxels in one process:
+    PER_SCENE_S + n PER_TAXEL_S each one by one (the chunk rates of docs/BENCHMARKS.md,
+    0.57 ms per scene at N = 3 and 3.7 ms at N = 100, fitted by a line), BATCH_SCENE_S
+    + n BATCH_TAXEL_S batched (dea_twin.model.batch: 56 us and 1.04 ms, measured the
+    same way)."""
+    if batched:
+        return scenes * (BATCH_SCENE_S + n * BATCH_TAXEL_S)
     return scenes * (PER_SCENE_S + n * PER_TAXEL_S)
+
+
+def takes_batch(study: Study) -> bool:
+    """The study's cold starts go through :mod:`dea_twin.model.batch` (a scene that leaves
+    its fast path still goes one by one)."""
+    return not study.warm_start and not batch.unsupported(study.scene,
+                                                          [v.key for v in study.variables])
 
 
 def _run_here(p: Plan, pending: list[int], directory: str, meta: dict, bar,

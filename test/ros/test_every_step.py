@@ -12,6 +12,7 @@ import yaml
 from conftest import ROOT, diag_values
 
 import dea_twin
+from dea_twin.ros.timing import next_time
 from dea_twin.ros.topics import COMMAND_QOS
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -160,10 +161,20 @@ def test_lockstep_is_one_step_per_command_as_simulate_says(procs, probe, tmp_pat
     assert traj.ok and float(np.max(np.abs(traj.stroke))) > 1e-6
     assert np.max(np.abs(got - traj.stroke[:200])) <= SIMULATE_AGREEMENT, \
         np.max(np.abs(got - traj.stroke[:200]))
-    # deterministic: bitwise the chain of Twin.advance(time_step) of the same commands
-    twin = dea_twin.Twin(scene)
-    chain = np.array([twin.advance(dt, voltage=c).stroke for c in commands])
+    # deterministic: bitwise the chain of Twin.advance(time_step) of the same commands,
+    # each to the next time of the stamps' nanosecond grid as the node steps
+    chain = _chain(scene, commands, dt)
     assert np.array_equal(got, chain)
+
+
+def _chain(scene, commands, dt: float) -> np.ndarray:
+    """The strokes of a chain of Twin.advance, one per command, on the node's time grid."""
+    twin = dea_twin.Twin(scene)
+    out = []
+    for c in commands:
+        t = twin.state.t
+        out.append(twin.advance(next_time(t, dt) - t, voltage=c).stroke)
+    return np.array(out)
 
 
 # [m] Twin.simulate over a grid against a chain of Twin.advance of one held command, at
@@ -181,9 +192,8 @@ def test_lockstep_commands_act_on_their_own_step(procs, probe, tmp_path):
     assert len(strokes) == 40
     assert values['commands_received'] == '40' and values['commands_refused'] == '1'
     scene = dea_twin.load_scene(DYNAMIC)
-    twin = dea_twin.Twin(scene)
     held = [STEP] * 21 + [SECOND] * 19
-    chain = np.array([twin.advance(1e-3, voltage=c).stroke for c in held])
+    chain = _chain(scene, held, 1e-3)
     got = np.array([m.data for m in strokes])
     differ = np.flatnonzero(np.any(got != chain, axis=1))
     assert differ.size == 0, (differ, np.max(np.abs(got - chain)))
