@@ -240,14 +240,20 @@ def assembled(q_flat: np.ndarray, bias_free_length: np.ndarray, bias_anchor_dept
     return q
 
 
+_ORIGIN = np.zeros(2)      # A_1 (read only by points)
+
+
 def points(layout: Layout, q: np.ndarray, spacer_radius: np.ndarray,
            clamp: np.ndarray) -> Points:
     """The named points of MODEL.md section 1 at q (..., n): each (..., N, 2), theta
     (..., N); spacer_radius r_i (..., N) [m], clamp the right clamp F_N (..., 2)."""
     q = np.asarray(q, dtype=float)
     lead = q.shape[:-1]
-    ext = np.concatenate([q, np.zeros(lead + (2,)), np.broadcast_to(clamp, lead + (2,))],
-                         axis=-1)
+    if lead:
+        ext = np.concatenate([q, np.zeros(lead + (2,)), np.broadcast_to(clamp, lead + (2,))],
+                             axis=-1)
+    else:       # one state (the per-state path: every published step) without broadcasting
+        ext = np.concatenate([q, _ORIGIN, clamp])
     X = ext[..., layout.gather]                                          # (..., N, 11)
     # Each point's (x, y) are neighbouring local slots: slices, not copies.
     G = X[..., GX:GY + 1]

@@ -32,5 +32,6 @@ def capacitance_of(de_lengths: np.ndarray, spacer_radius: np.ndarray, de_length:
     l = 0.5 * (de_lengths[..., 0] + de_lengths[..., 1])
     A = annulus_area(spacer_radius, l)
     A0 = annulus_area(spacer_radius, de_length)
-    eps = EPS0 * np.asarray(relative_permittivity, dtype=float)[..., None]
+    eps = EPS0 * (relative_permittivity if np.ndim(relative_permittivity) == 0
+                  else np.asarray(relative_permittivity, dtype=float)[..., None])
     return eps * A**2 / (de_thickness * A0)
