@@ -42,7 +42,7 @@ import numpy as np
 
 from . import kernels as _kernels
 from .geometry import (AX, AY, BANDWIDTH, BX, BY, EX, EY, FX, FY, GX, GY, N_LOCAL, TH,
-                       Geometry)
+                       Geometry, stack_last)
 from .laws import capacitance_terms, gent_law, linear_law, neo_hookean_law, tension_only_law
 from .sensing import EPS0
 from .text import shown
@@ -139,7 +139,7 @@ _SCENE_TERMS: 'weakref.WeakKeyDictionary[Geometry, SceneTerms]' = weakref.WeakKe
 def element_table(silicone: np.ndarray, de: np.ndarray, bias: np.ndarray) -> np.ndarray:
     """(..., N, 5) a per-element table (k or l0) of S_i1, DE_i1, DE_i2, S_i2, B_i from the
     silicone, DE and bias values (..., N) (leading axes: a stack of scenes)."""
-    return np.stack([silicone, de, de, silicone, bias], axis=-1)
+    return stack_last(silicone, de, de, silicone, bias)
 
 
 def _gravity_gradient(geometry: Geometry) -> np.ndarray | None:

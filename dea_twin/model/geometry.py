@@ -170,6 +170,15 @@ class Geometry:
         return de_lengths(self.points(q) if points is None else points)
 
 
+def stack_last(*arrays) -> np.ndarray:
+    """np.stack(arrays, axis=-1), each broadcast to the first's shape, without np.stack's
+    checks (~3 us a call; these run several times in every Twin's construction)."""
+    out = np.empty(np.shape(arrays[0]) + (len(arrays),))
+    for i, a in enumerate(arrays):
+        out[..., i] = a
+    return out
+
+
 # The formulas of a Geometry as functions of the scene's arrays, so that they also take
 # a stack of scenes of one size: every argument may carry leading axes (...), one set of
 # values per scene (a study's batch of cold starts: dea_twin/study/batch.py). Without
@@ -180,8 +189,9 @@ def clamp_right(silicone_length: np.ndarray, de_length: np.ndarray,
     """F_N = (L + d, 0) (..., 2) [m], the right clamp: L = sum_i (2 l_S0,i + 2 l_DE0,i +
     2 r_i) (Scene.total_length) of (..., N) arrays, d the prestretch (...)."""
     L = np.sum(2 * silicone_length + 2 * de_length + 2 * spacer_radius, axis=-1)
-    x = L + prestretch
-    return np.stack([x, np.zeros_like(x)], axis=-1)
+    out = np.zeros(np.shape(L) + (2,))
+    out[..., 0] = L + prestretch
+    return out
 
 
 def flat_prestretch(silicone_length: np.ndarray, de_length: np.ndarray,
@@ -197,9 +207,9 @@ def flat_prestretch(silicone_length: np.ndarray, de_length: np.ndarray,
         2.0 / silicone_stiffness + 2.0 / de_stiffness, axis=-1, keepdims=True)
     l_s = silicone_length + T / silicone_stiffness
     l_de = de_length + T / de_stiffness
-    r = np.broadcast_to(spacer_radius, l_s.shape)
+    r = spacer_radius
     # x of B, C, G, D, E, F per taxel, chained left to right from A_1 = 0.
-    steps = np.stack([l_s, l_de, r, r, l_de, l_s], axis=-1)            # (..., N, 6)
+    steps = stack_last(l_s, l_de, r, r, l_de, l_s)                     # (..., N, 6)
     lead, N = steps.shape[:-2], steps.shape[-2]
     x = np.cumsum(steps.reshape(lead + (6 * N,)), axis=-1).reshape(steps.shape)
     blocks = np.zeros(lead + (N, BLOCK))
@@ -215,9 +225,10 @@ def anchors(q_flat: np.ndarray, bias_anchor_depth) -> tuple[np.ndarray, np.ndarr
     state (b) q_flat (..., n): H_i below G_i at depth w (MODEL.md 2, reading), H_F,i =
     F_i, i < N."""
     gx = q_flat[..., Q_GX::BLOCK]
-    depth = np.asarray(bias_anchor_depth, dtype=float)[..., None]
-    H = np.stack([gx, np.broadcast_to(-depth, gx.shape)], axis=-1)
-    HF = np.stack([q_flat[..., Q_FX::BLOCK], q_flat[..., Q_FY::BLOCK]], axis=-1)
+    H = np.empty(gx.shape + (2,))
+    H[..., 0] = gx
+    H[..., 1] = -np.asarray(bias_anchor_depth, dtype=float)[..., None]
+    HF = stack_last(q_flat[..., Q_FX::BLOCK], q_flat[..., Q_FY::BLOCK])
     return H, HF
 
 

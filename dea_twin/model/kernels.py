@@ -171,12 +171,12 @@ def pack_taxels(l0: np.ndarray, r: np.ndarray, H: np.ndarray, kF: np.ndarray, HF
     stack of scenes; an argument without them is shared by all)."""
     l0 = np.asarray(l0, dtype=float)
     lead, N = l0.shape[:-2], l0.shape[-2]
-
-    def flat(a, tail: tuple) -> np.ndarray:
-        return np.broadcast_to(np.asarray(a, dtype=float), lead + tail).reshape(lead + (-1,))
-
-    return np.concatenate([flat(l0, (N, 5)), flat(r, (N,)), flat(H, (N, 2)), flat(kF, (N,)),
-                           flat(HF, (N, 2)), flat(lock, (4,)), flat(law, (1,))], axis=-1)
+    parts = ((l0, (N, 5)), (r, (N,)), (H, (N, 2)), (kF, (N,)), (HF, (N, 2)), (lock, (4,)),
+             (law, (1,)))
+    if not lead:        # one scene (every Twin's), without broadcasting (~3 us a part)
+        return np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a, _ in parts])
+    return np.concatenate([np.broadcast_to(np.asarray(a, dtype=float), lead + tail)
+                           .reshape(lead + (-1,)) for a, tail in parts], axis=-1)
 
 
 @jit_inline
@@ -265,6 +265,10 @@ def pack_command(T: np.ndarray, k: np.ndarray, s: np.ndarray, gg: np.ndarray,
     T = np.asarray(T, dtype=float)
     lead = T.shape[:-1]
     k = np.asarray(k, dtype=float)
+    if not lead:        # one scene (every Twin's), without broadcasting
+        return np.concatenate((T, k.ravel(), s, gg, clamp, [drop, e_ref, norm_scale,
+                                                             float(has_frame),
+                                                             float(has_gravity)]))
     tail = np.stack(np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (
         drop, e_ref, norm_scale, float(has_frame), float(has_gravity)))), axis=-1)
     parts = (T, k.reshape(k.shape[:-2] + (-1,)), s, gg, clamp, tail)

@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .geometry import Points
+from .geometry import Points, stack_last
 from .laws import field
 from .scene import Scene
 
@@ -79,7 +79,7 @@ def _intersect(p1, p2, p3, p4) -> np.ndarray:
 def graph_over_x(p: Points) -> np.ndarray:
     """(...) True where the membrane polyline's x increases along it (points with leading
     axes: a stack of states): a graph over x, which cannot cross itself."""
-    x = np.stack([p.A[..., 0], p.B[..., 0], p.C[..., 0], p.D[..., 0], p.E[..., 0]], axis=-1)
+    x = stack_last(p.A[..., 0], p.B[..., 0], p.C[..., 0], p.D[..., 0], p.E[..., 0])
     x = np.concatenate([x.reshape(x.shape[:-2] + (-1,)), p.F[..., -1:, 0]], axis=-1)
     return np.all(np.diff(x, axis=-1) > 0, axis=-1)
 
@@ -120,8 +120,8 @@ def _segment_name(j: int) -> str:
 def segment_lengths(points: Points) -> np.ndarray:
     """(..., N, 4) lengths [m] of S_i1 (A-B), DE_i1 (B-C), DE_i2 (D-E), S_i2 (E-F)."""
     p = points
-    return np.stack([np.hypot((b - a)[..., 0], (b - a)[..., 1]) for a, b in
-                     ((p.A, p.B), (p.B, p.C), (p.D, p.E), (p.E, p.F))], axis=-1)
+    return stack_last(*(np.hypot((b - a)[..., 0], (b - a)[..., 1]) for a, b in
+                        ((p.A, p.B), (p.B, p.C), (p.D, p.E), (p.E, p.F))))
 
 
 class Rules(NamedTuple):
@@ -150,9 +150,10 @@ def rules(points: Points, bias_anchor: np.ndarray, silicone_length: np.ndarray,
     q_theta = wrap_angle(points.theta)
     u = points.G - bias_anchor
     lengths = segment_lengths(points)
-    stretch = lengths / np.stack([silicone_length, de_length, de_length, silicone_length],
-                                 axis=-1)
-    torn = np.any(stretch > np.asarray(max_stretch, dtype=float)[..., None, None], axis=-1)
+    stretch = lengths / stack_last(silicone_length, de_length, de_length, silicone_length)
+    limit = (max_stretch if np.ndim(max_stretch) == 0
+             else np.asarray(max_stretch, dtype=float)[..., None, None])
+    torn = np.any(stretch > limit, axis=-1)
     return Rules(points.G[..., 1] < 0, u[..., 1] < 0, np.abs(q_theta) > np.pi / 2, torn,
                  q_theta, u, lengths, stretch)
 
