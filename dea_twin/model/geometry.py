@@ -181,7 +181,7 @@ def stack_last(*arrays) -> np.ndarray:
 
 # The formulas of a Geometry as functions of the scene's arrays, so that they also take
 # a stack of scenes of one size: every argument may carry leading axes (...), one set of
-# values per scene (a study's batch of cold starts: dea_twin/study/batch.py). Without
+# values per scene (a study's batch of cold starts: dea_twin/model/batch.py). Without
 # them they are the Geometry's own, to the bit.
 
 def clamp_right(silicone_length: np.ndarray, de_length: np.ndarray,
