@@ -265,17 +265,27 @@ class Walk:
         self.t = te
         self.stretch = None
 
-    def _break_from(self, s: Stretch, y: DynState, te: float, i: int, counts) -> 'Step | None':
-        """Taxel i breaks down at te [s], reached from y (integrated on to te without the
-        event when y is before it: :meth:`reintegrate`); the failed Step when that
-        integration fails, else None (the walk goes on from te)."""
+    def break_from(self, s: Stretch, y: DynState, te: float, i: int) -> RawTrajectory | None:
+        """Taxel i breaks down at te [s], reached from y: integrated on to te without the
+        event when y is before it (:meth:`reintegrate`: that RawTrajectory is returned,
+        else None), then :meth:`break_down`; the walk goes on from te unless that
+        integration failed (its code not OK: the walk is left as it was)."""
+        raw = None
         if te > y.t:
             raw, y = self.reintegrate(s, y, te)
-            _count(counts, raw)
             if raw.code != OK:
-                return self._failed(raw, counts)
+                return raw
         self.break_down(s, te, i, y)
-        return None
+        return raw
+
+    def _break_from(self, s: Stretch, y: DynState, te: float, i: int, counts) -> 'Step | None':
+        """:meth:`break_from` in advance's chain (its counts added): the failed Step when
+        the integration to te fails, else None (the walk goes on from te)."""
+        raw = self.break_from(s, y, te, i)
+        if raw is None:
+            return None
+        _count(counts, raw)
+        return self._failed(raw, counts) if raw.code != OK else None
 
     def finish(self, s: Stretch, y: DynState) -> None:
         """The stretch s ends at its b with the state y: the amplifier moved on, the faults
@@ -449,14 +459,12 @@ def integrate_hardware(twin, t_rel: np.ndarray, u: np.ndarray, is_voltage: bool,
             rows_broken.append(np.tile(w.broken, (kept, 1)))
         k += kept
         if raw.code == BREAKDOWN:
-            te, i = float(raw.event_time), int(raw.event_taxel)
-            if te > final.t:
-                raw2, final = w.reintegrate(s, final, te)
+            raw2 = w.break_from(s, final, float(raw.event_time), int(raw.event_taxel))
+            if raw2 is not None:
                 parts.append(_kept(raw2, 0))
                 if raw2.code != OK:
                     end_code, t_event, taxel = raw2.code, raw2.event_time, raw2.event_taxel
                     break
-            w.break_down(s, te, i, final)
             continue
         if raw.code != OK:
             end_code, t_event, taxel = raw.code, raw.event_time, raw.event_taxel
