@@ -366,12 +366,14 @@ def state_terms(dsys: DynamicSystem, q: np.ndarray, Q: np.ndarray, e: np.ndarray
 
 def outputs(dsys: DynamicSystem, q: np.ndarray, v: np.ndarray, Q: np.ndarray, e: np.ndarray,
             u: np.ndarray):
-    """(C, dC/dt, v_de, a, V + W) at K states: (K, N) x 4 and (K,) (SI units)."""
+    """(C, dC/dt, v_de, a, V + W) at K states: (K, N) x 4 and (K,) (SI units); u the
+    electrode voltages [V], (N,) held or (K, N) one row per state."""
     K, N = q.shape[0], dsys.N
     C, dC, vde, a = (np.empty((K, N)) for _ in range(4))
     pot = np.empty(K)
     if K:
+        uk = np.ascontiguousarray(np.broadcast_to(np.asarray(u, float), (K, N)))
         kern.outputs(np.ascontiguousarray(q, float), np.ascontiguousarray(v, float),
                      np.ascontiguousarray(Q, float), np.ascontiguousarray(e, float),
-                     np.ascontiguousarray(u, float), dsys.packed(), C, dC, vde, a, pot)
+                     uk, dsys.packed(), C, dC, vde, a, pot)
     return C, dC, vde, a, pot

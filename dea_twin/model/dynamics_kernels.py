@@ -467,13 +467,14 @@ def state_terms(q, Q, e, u, P, C, vde, a):
 @jit
 def outputs(q, v, Q, e, u, P, C, dCdt, vde, a, pot):
     """Per output k: C (K, N), dC/dt dCdt (K, N), the DE voltages vde (K, N), a (K, N) and
-    V + W pot (K,), from q, v (K, n), Q (K, N), e (K, N, 4) (one compiled call per
-    trajectory, not one per output time)."""
+    V + W pot (K,), from q, v (K, n), Q (K, N), e (K, N, 4) and the electrode voltages
+    u (K, N) (one compiled call per trajectory, not one per output time, also when the
+    amplifier's output changes from one output time to the next)."""
     K = q.shape[0]
     N = C.shape[1]
     Cr = np.empty(N)
     for k in range(K):
-        pot[k] = state_terms(q[k], Q[k], e[k], u, P, C[k], vde[k], a[k])
+        pot[k] = state_terms(q[k], Q[k], e[k], u[k], P, C[k], vde[k], a[k])
         capacitance_rate(q[k], v[k], P, Cr)
         for i in range(N):
             dCdt[k, i] = Cr[i]

@@ -192,12 +192,11 @@ def trajectory(twin, dsys: DynamicSystem, raw, u: np.ndarray, level: str, ok: bo
     theta = q[:, base + Q_TH]
     R = dsys.R
     if hardware is None:
-        C, dC, v_de, a, pot = outputs(dsys, q, raw.v, raw.Q, raw.e, u)
         d, events = u, ((Event(float(raw.event_time), raw.event_taxel + 1, 'pull_in'),)
                         if raw.code == PULL_IN else ())
     else:
         d, events = hardware.drive, tuple(hardware.events)
-        C, dC, v_de, a, pot = _outputs_driven(dsys, raw, d)
+    C, dC, v_de, a, pot = outputs(dsys, q, raw.v, raw.Q, raw.e, d)     # d (N,) or (K, N)
     charge = np.where(R > 0, raw.Q, C * d)
     with np.errstate(divide='ignore', invalid='ignore'):
         current = np.where(R > 0, (d - v_de) / np.where(R > 0, R, 1.0), d * dC)
@@ -223,12 +222,3 @@ def trajectory(twin, dsys: DynamicSystem, raw, u: np.ndarray, level: str, ok: bo
         measured_capacitance=C, measured_stroke=stroke, events=events)
 
 
-def _outputs_driven(dsys: DynamicSystem, raw, drive: np.ndarray):
-    """outputs() of raw with the drive (K, N) [V] of each output time (one call when it is
-    the same at every output)."""
-    K = len(raw.t)
-    if K == 0 or np.all(drive == drive[0]):
-        return outputs(dsys, raw.q, raw.v, raw.Q, raw.e, drive[0] if K else np.zeros(dsys.N))
-    rows = [outputs(dsys, raw.q[k:k + 1], raw.v[k:k + 1], raw.Q[k:k + 1], raw.e[k:k + 1],
-                    drive[k]) for k in range(K)]
-    return tuple(np.concatenate([r[j] for r in rows]) for j in range(5))

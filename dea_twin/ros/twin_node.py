@@ -40,9 +40,11 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import InvalidHandle, ParameterException
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -68,6 +70,13 @@ from .topics import CLOCK_QOS, CLOCK_TOPIC, RESET_SERVICE, TOPIC_BY_NAME
 DIAGNOSTICS_PERIOD = 1.0
 # The scene keys that are lists of texts: STRING_ARRAY parameters (params.descriptor).
 TEXT_LISTS = frozenset(k.name for k in KEYS if k.rule == 'faults')
+# The outputs' publishers take no default event handlers. rclpy gives every publisher
+# two (incompatible QoS, incompatible type), waitables the executor walks at every spin
+# (the wait set, is_ready, enter and exit): 26 of the node's 32 waitables, and the four
+# measured outputs' eight made a lockstep step slower with every key off (docs/ROS.md,
+# "The executor's walk"). A subscriber that does not match an output is told by its own
+# default handler, in its own log; the command subscriptions keep theirs.
+OUTPUT_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 
 
 class TwinNode(Node):
@@ -96,7 +105,7 @@ class TwinNode(Node):
 
     def _make_outputs(self, scene: Scene) -> None:
         """The publishers: /diagnostics, the control and view outputs, /clock."""
-        pub = lambda name, t: self.create_publisher(t, name, TOPIC_BY_NAME[name].qos)  # noqa: E731
+        pub = lambda name, t: self._output(t, name, TOPIC_BY_NAME[name].qos)  # noqa: E731
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray
         from visualization_msgs.msg import MarkerArray
@@ -133,7 +142,13 @@ class TwinNode(Node):
         if scene.publish_clock:
             from rosgraph_msgs.msg import Clock
             self._clock_msg = Clock
-            self._pub_clock = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
+            self._pub_clock = self._output(Clock, CLOCK_TOPIC, CLOCK_QOS)
+
+    def _output(self, msg_type: type, name: str, qos) -> Publisher:
+        """A publisher of the node's outputs, without rclpy's default event handlers
+        (OUTPUT_EVENTS: two waitables per publisher that every spin of the executor walks;
+        the subscriber's own handler still logs an incompatible QoS)."""
+        return self.create_publisher(msg_type, name, qos, event_callbacks=OUTPUT_EVENTS)
 
     def _make_inputs(self) -> None:
         """The command subscriptions, ~/reset and the live parameter changes."""

@@ -414,3 +414,28 @@ def test_a_signal_during_the_start_up_solve_ends_cleanly(procs, tmp_path):
     assert time.monotonic() - t0 < 3.0, 'the solve went on after the signal'
     log = procs.log(proc)
     assert 'Traceback' not in log and 'reference solved' not in log, log
+
+
+def test_the_outputs_add_no_event_handlers_to_the_executors_walk(ros_env):
+    """rclpy gives a publisher two default event handlers, waitables that every spin of
+    the executor walks; the node's outputs take none (twin_node.OUTPUT_EVENTS), the
+    command subscriptions keep theirs (a controller's incompatible QoS is logged by the
+    twin too)."""
+    from rclpy.event_handler import EventHandler
+
+    from dea_twin.ros.topics import TOPICS
+    from dea_twin.ros.twin_node import TwinNode
+    node = TwinNode(namespace='/walk')
+    try:
+        pubs = {p.topic_name: p for p in node.publishers}
+        outputs = {t.resolve('/walk/dea_twin') for t in TOPICS if t.direction == 'out'}
+        assert outputs <= set(pubs), sorted(outputs - set(pubs))
+        assert [name for name in sorted(outputs) if pubs[name].event_handlers] == []
+        inputs = {t.resolve('/walk/dea_twin') for t in TOPICS if t.direction == 'in'}
+        subs = [s for s in node.subscriptions if s.topic_name in inputs]
+        assert len(subs) == len(inputs) and all(len(s.event_handlers) == 2 for s in subs)
+        # the commands' and rclpy's own /parameter_events publisher's, nothing else
+        handlers = [w for w in node.waitables if isinstance(w, EventHandler)]
+        assert len(handlers) == 2 * len(inputs) + len(pubs['/parameter_events'].event_handlers)
+    finally:
+        node.destroy_node()
