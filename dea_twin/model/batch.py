@@ -137,8 +137,9 @@ def cold_starts(base: Scene, values: Mapping[str, np.ndarray], commands: Sequenc
     scenes: ``base`` with ``values`` (key -> (m, N) or (m,), keys in BATCH_KEYS; see
     :func:`scene_arrays`); commands validated on ``base`` (``Command.of(..., static=True)``);
     max_step: the twins' (Twin's max_step). See the module docstring."""
-    if unsupported(base, list(values)):
-        raise ValueError(f'cold_starts: {unsupported(base, list(values))}')
+    refused = unsupported(base, list(values))
+    if refused:
+        raise ValueError(f'cold_starts: {refused}')
     m = len(next(iter(values.values()))) if values else 1
     P = scene_arrays(base, values, m)
     N, n = base.n, n_coordinates(base.n)
