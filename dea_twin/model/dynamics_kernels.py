@@ -21,7 +21,7 @@ import numpy as np
 
 from . import kernels
 from .geometry import BANDWIDTH
-from .jit import jit, jit_inline
+from .jit import jit, jit_borrowed, jit_inline
 from .kernels import (SCRATCH_G, SCRATCH_X, SPRING_HEADS, SPRING_TAILS, free_slot,
                       law_terms, local, local_scratch, separation)
 
@@ -283,37 +283,27 @@ def fold(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
 
     b_scale = c (the stage coefficient [s]; 0: e held at pse). Each branch then is the
     spring g k / (1 + c / tau) of rest length l0 + pse, and e_out = (pse + b x) / (1 + b).
-    Under 'maxwell' the DE springs keep k_DE (no drop) and carry the electrode's tension
-    -1/4 v^2 C'(lbar) (:func:`fold_general`) as a shift of their rest length (at v = 0
-    exactly the stiffness drop's fold at a = 0). A law other than 'linear':
-    :func:`fold_general`. Returns False when a segment has no finite tension there
-    (Gent at or past locking): kw is NaN there, so V is not finite."""
+    Under 'maxwell': :func:`fold_maxwell`; a law other than 'linear':
+    :func:`fold_general`. Both are calls, not inlined: this loop, the paper's laws, is
+    inlined twice into every Newton iteration of the stepper, which stays short with the
+    other two out of it and no flag tested inside the loop. Returns False when a segment
+    has no finite tension there (Gent at or past locking): kw is NaN there, so V is not
+    finite."""
     if P.law != 0:
         return fold_general(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out)
-    k0, l0, gk, tau, Vf, drop = P.k0, P.l0, P.gk, P.tau, P.V_full, P.drop
-    maxwell = P.maxwell
+    if P.maxwell:
+        return fold_maxwell(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out)
+    k0, l0, Vf, drop = P.k0, P.l0, P.V_full, P.drop
     N = L.shape[0]
     for i in range(N):
         a = (vde[i] / Vf) ** 2
         a_out[i] = a
-        tension = 0.0
-        if maxwell:
-            dCl, _ = capacitance_curvature(L, P, i)
-            tension = -0.25 * vde[i] * vde[i] * dCl
         for t in range(5):
             kel = k0[i, t]
-            if (t == 1 or t == 2) and not maxwell:
+            if t == 1 or t == 2:
                 kel *= 1.0 - drop * a
             if t < 4:
-                b = b_scale / tau[i, t]
-                kb = gk[i, t] / (1.0 + b)
-                x = L[i, t] - l0[i, t]
-                e_out[i, t] = (pse[i, t] + b * x) / (1.0 + b)
-                kk = kel + kb
-                kw[i, t] = kk
-                l0w[i, t] = l0[i, t] + (kb * pse[i, t] / kk if kb != 0.0 else 0.0)
-                if maxwell and (t == 1 or t == 2):
-                    l0w[i, t] -= tension / kk
+                fold_branch(i, t, kel, b_scale, L, pse, P, kw, l0w, e_out)
             else:
                 kw[i, t] = kel
                 l0w[i, t] = l0[i, t]
@@ -321,6 +311,41 @@ def fold(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
 
 
 @jit_inline
+def fold_branch(i, t, kel, b_scale, L, pse, P, kw, l0w, e_out):
+    """Segment t of taxel i: its spring kel [N/m] and its branch in the stage (b = c /
+    tau, rest length l0 + pse) folded into one spring kw[i, t] of rest length l0w[i, t];
+    e_out[i, t] the branch's elongation. Returns kw[i, t]."""
+    b = b_scale / P.tau[i, t]
+    kb = P.gk[i, t] / (1.0 + b)
+    x = L[i, t] - P.l0[i, t]
+    e_out[i, t] = (pse[i, t] + b * x) / (1.0 + b)
+    kk = kel + kb
+    kw[i, t] = kk
+    l0w[i, t] = P.l0[i, t] + (kb * pse[i, t] / kk if kb != 0.0 else 0.0)
+    return kk
+
+
+@jit_borrowed
+def fold_maxwell(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
+    """:func:`fold` under 'maxwell' with the paper's linear springs: the DE springs keep
+    k_DE (no drop) and carry the electrode's tension -1/4 v^2 C'(lbar) as a shift of their
+    rest length (at v = 0 exactly the stiffness drop's fold at a = 0)."""
+    k0, l0, Vf = P.k0, P.l0, P.V_full
+    N = L.shape[0]
+    for i in range(N):
+        a_out[i] = (vde[i] / Vf) ** 2
+        dCl, _ = capacitance_curvature(L, P, i)
+        tension = -0.25 * vde[i] * vde[i] * dCl
+        for t in range(4):
+            kk = fold_branch(i, t, k0[i, t], b_scale, L, pse, P, kw, l0w, e_out)
+            if t == 1 or t == 2:
+                l0w[i, t] -= tension / kk
+        kw[i, 4] = k0[i, 4]
+        l0w[i, 4] = l0[i, 4]
+    return True
+
+
+@jit_borrowed
 def fold_general(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
     """:func:`fold` for a membrane law other than 'linear' (MODEL.md 11), under either coupling.
 
@@ -377,7 +402,7 @@ def fold_general(L, vde, pse, b_scale, P, kw, l0w, e_out, a_out):
     return ok
 
 
-@jit_inline
+@jit_borrowed
 def maxwell_tangent(L, UX, UY, UT, C, vde, c, held, P, bT, sc):
     """bT (n, 11) += the part of the stage tangent of the electrode force
     -1/2 v^2 grad C that :func:`fold_general` does not give: per taxel the rank-one

@@ -168,7 +168,7 @@ def softest_taxel(w):
     return taxel
 
 
-@jit_inline
+@jit_borrowed
 def maxwell_pull_in(t, hh, task, P, tab, w):
     """The Maxwell pull-in in the accepted step [t, t + hh] (module docstring): (taxel,
     time) ((-1, t + hh): none). When it happens, w's segment geometry, electrodes and
@@ -204,7 +204,7 @@ def maxwell_pull_in(t, hh, task, P, tab, w):
     return taxel, t_event
 
 
-@jit_inline
+@jit_borrowed
 def breakdown(t, hh, task, tab, w):
     """The first breakdown in the accepted step [t, t + hh]: (taxel, time) ((-1, t + hh):
     none); at the step's start already (a field at E_b when the call starts): time t."""

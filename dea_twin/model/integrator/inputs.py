@@ -15,15 +15,17 @@ so the source's power through it is dV/da da/dt (:func:`ramp_work_power`), added
 stage's (inertial level; the quasi-static level's work is the rule in a along the stages,
 which sees the ramp already).
 
-All are compiled inline into the loop; with every hardware term off (task.ramp False,
-task.imax inf) they copy u and test one flag.
+:func:`stage_input` is compiled inline into the loop (every stage: it copies u when
+task.ramp is False); the others are calls, made only when their term is on (task.imax
+finite, task.ramp, task.breakdown), so the loop's code stays as short with every term
+off as it was before them.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..jit import jit_inline
+from ..jit import jit_borrowed, jit_inline
 
 
 @jit_inline
@@ -39,7 +41,7 @@ def stage_input(task, t, us):
             us[i] = u[i]
 
 
-@jit_inline
+@jit_borrowed
 def limit_current(psQ, c, task, P, C, Q, vde):
     """The stage's charges Q (N,) (and DE voltages vde) with the current |Q'| = |Q - psQ| / c
     at most task.imax where R_i > 0 (c > 0: an implicit stage)."""
@@ -55,7 +57,7 @@ def limit_current(psQ, c, task, P, C, Q, vde):
                 vde[i] = Q[i] / C[i]
 
 
-@jit_inline
+@jit_borrowed
 def limit_rates(task, P, fQ):
     """Q' = fQ (N,) of a state clipped to +-task.imax where R_i > 0."""
     R, imax = P.R, task.imax
@@ -67,7 +69,7 @@ def limit_rates(task, P, fQ):
                 fQ[i] = -imax
 
 
-@jit_inline
+@jit_borrowed
 def input_second_rates(task, P, fQ, sQ):
     """Q'' = sQ (N,) of a state (from the held-input law) with the input's rate:
     R Q'' = u' - (Q' / C)', and 0 while the current is at its limit (Q' = fQ)."""
@@ -80,7 +82,7 @@ def input_second_rates(task, P, fQ, sQ):
                 sQ[i] += task.du[i] / R[i]
 
 
-@jit_inline
+@jit_borrowed
 def ramp_work_power(task, P, us, dVda):
     """The power [W] an ideal source (R_i = 0) does through the activation along its ramp,
     sum_i dV/da_i da_i/dt with a_i = (u_i / V_full)^2, da_i/dt = 2 u_i u_i' / V_full^2 (the
@@ -93,7 +95,7 @@ def ramp_work_power(task, P, us, dVda):
     return p
 
 
-@jit_inline
+@jit_borrowed
 def stage_field(vde, C, P, out):
     """out (N,) = |v_i| sqrt(C_i capk_i) = eps_i E_i [C/m^2]: the DE's field E = v / z
     (z = z0 A0 / A, C = capk A^2, capk = eps / (z0 A0)) times its permittivity eps (the

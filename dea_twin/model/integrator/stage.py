@@ -51,7 +51,7 @@ from .. import kernels
 from ..dynamics_kernels import (add_outer, electrodes, fold, maxwell_tangent, powers, seg_rates,
                                 seg_scatter, segments, slots, work_power)
 from ..geometry import BANDWIDTH
-from ..jit import jit_borrowed, jit_inline
+from ..jit import jit_inline
 from ..kernels import SCRATCH_L
 from ..linalg import back_solve, cho_solve, cholesky_scaled
 from ..status import Status
@@ -86,7 +86,13 @@ def add_stage_rates(row, count, hh, with_q, Yv, Fv, Fe, FQ, aq, av, ae, aQ):
             aQ[i] += w * FQ[sj, i]
 
 
-@jit_borrowed
+# Inlined into the loop (and so compiled with march's options: no reference counts). A
+# call passes the records flattened, every array's pointer, shape and strides one
+# argument: with the fields MODEL.md 11 and 12 added to Task, Work and Constants, the
+# call of each stage made the 50 ms step response's integration 1.15x as long with every
+# key off against the code before issues 21 and 22 (2.08 against 1.81 ms, the minima of
+# 200 interleaved runs); inlined, 1.76 against 1.74 ms (120 runs).
+@jit_inline
 def solve_stage(si, c, task, P, mem, w):
     """Solve implicit stage si, y = psi + c y' (psi in w.psq, w.psv, w.pse, w.psQ), for
     q = w.Yq[si] (in place, from its guess); fills its v, e, Q, a (w.Yv[si], w.Ye[si],
