@@ -220,5 +220,3 @@ def trajectory(twin, dsys: DynamicSystem, raw, u: np.ndarray, level: str, ok: bo
         amplifier_output=(np.broadcast_to(u, C.shape) if hardware is None
                           else hardware.amplifier),
         measured_capacitance=C, measured_stroke=stroke, events=events)
-
-

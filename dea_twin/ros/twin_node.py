@@ -45,6 +45,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
+from rclpy.qos import QoSProfile
 from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -144,7 +145,7 @@ class TwinNode(Node):
             self._clock_msg = Clock
             self._pub_clock = self._output(Clock, CLOCK_TOPIC, CLOCK_QOS)
 
-    def _output(self, msg_type: type, name: str, qos) -> Publisher:
+    def _output(self, msg_type: type, name: str, qos: QoSProfile) -> Publisher:
         """A publisher of the node's outputs, without rclpy's default event handlers
         (OUTPUT_EVENTS: two waitables per publisher that every spin of the executor walks;
         the subscriber's own handler still logs an incompatible QoS)."""
